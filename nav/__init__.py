@@ -1,0 +1,1 @@
+"""nav: mapless navigation with parallel distributional deep RL on TorchRL + MuJoCo."""
