@@ -1,0 +1,6 @@
+# Parallel collection (paper: four agents): torchrl MultiSyncCollector, num_workers processes x a batched env each.
+total_frames: ${scenario.total_frames}  # environment steps over all workers (scenario sets the paper budget)
+frames_per_batch: 400     # frames per collector batch, over all workers (num_workers * envs_per_worker divides it)
+num_workers: 4            # worker processes (the paper's 4 parallel agents)
+envs_per_worker: 1        # robots stepped together in each worker's batched env
+init_random_frames: 1000  # uniform-random actions before the policy acts (rounded up to frames_per_batch)

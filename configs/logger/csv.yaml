@@ -1,0 +1,2 @@
+# metrics.csv is always written; csv adds torchrl's CSVLogger (one file per scalar under logs/).
+backend: csv

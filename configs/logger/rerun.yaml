@@ -1,0 +1,2 @@
+# nav.logging.RerunLogger: training scalars + at each evaluation the arena, robot paths and lidar rays -> train.rrd
+backend: rerun

@@ -1,0 +1,2 @@
+# torchrl TensorboardLogger (needs `pip install tensorboard`) under logs/.
+backend: tensorboard

@@ -1,0 +1,119 @@
+"""Checkpoints: atomic writes, resume, and the checks that refuse a checkpoint that does not fit.
+
+A checkpoint is one ``torch.save`` dict::
+
+    {"format": 1, "agent": "pdsrl_p", "algo": "pdsrl", "scenario": "s1", "cfg": {...resolved config...},
+     "frames": 12000, "updates": 11000, "state": {"loss": ..., "optim": {...}, "collector_policy": ...},
+     "rng": {...}, "replay": {...} | None, "pending_eval": ...}
+
+A run directory holds ``.hydra/config.yaml``, ``metrics.csv`` and ``checkpoints/{last,final}.pt``.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+FORMAT = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, unreadable or made for another agent/scenario."""
+
+
+def atomic_save(obj, path: str | Path) -> Path:
+    """``torch.save`` to a temporary file in the same directory, fsync, then ``os.replace``.
+
+    A crash mid-write leaves the previous checkpoint intact: ``os.replace`` is atomic on POSIX.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def resolve_checkpoint_path(path: str | Path) -> Path:
+    """A ``.pt`` file, or a run dir (prefers ``checkpoints/final.pt``, then ``checkpoints/last.pt``)."""
+    p = Path(path).expanduser()
+    if p.is_dir():
+        for name in ("final.pt", "last.pt"):
+            if (p / "checkpoints" / name).is_file():
+                return p / "checkpoints" / name
+        raise CheckpointError(f"no checkpoints/final.pt or checkpoints/last.pt in run dir {p}")
+    if not p.is_file():
+        raise CheckpointError(f"checkpoint {p} does not exist")
+    return p
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
+    """Load and sanity-check a checkpoint (clear error for a missing, corrupt or foreign file)."""
+    p = resolve_checkpoint_path(path)
+    try:
+        ckpt = torch.load(p, map_location=map_location, weights_only=False)
+    except Exception as e:  # torch raises many types for a truncated / non-torch file
+        raise CheckpointError(f"checkpoint {p} is corrupt or not a nav checkpoint: {type(e).__name__}: {e}") from e
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT or "state" not in ckpt:
+        raise CheckpointError(f"checkpoint {p} is not a nav checkpoint (format {FORMAT})")
+    ckpt["path"] = str(p)
+    return ckpt
+
+
+def check_compatible(ckpt: dict, cfg: DictConfig) -> None:
+    """Refuse to resume a run with another agent or scenario than the checkpoint's."""
+    want = {"agent": cfg.agent.name, "algo": cfg.agent.algo, "scenario": str(cfg.scenario.name)}
+    for key, value in want.items():
+        if ckpt.get(key) != value:
+            raise CheckpointError(
+                f"checkpoint {ckpt.get('path')} was written for {key}={ckpt.get(key)!r}, "
+                f"but this run has {key}={value!r}; resume with the same agent and scenario"
+            )
+
+
+def rng_state() -> dict:
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+    }
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    if state.get("cuda") is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+def load_policy(path: str | Path, device: str = "cpu"):
+    """The deterministic evaluation policy of a checkpoint (or run dir) and its config.
+
+    Returns ``(policy_eval, cfg)``; the policy reads ``"observation"`` and writes ``"action"``.
+    """
+    from torchrl.data import Bounded
+
+    from nav.agents import make_agent  # local: keeps checkpoint I/O importable without the agent stack
+
+    ckpt = load_checkpoint(path)
+    cfg = OmegaConf.create(ckpt["cfg"])
+    agent = make_agent(cfg, Bounded(-1.0, 1.0, shape=(2,)), device=device)  # the env's action contract
+    try:
+        agent.loss_module.load_state_dict(ckpt["state"]["loss"])
+    except RuntimeError as e:
+        raise CheckpointError(f"checkpoint {ckpt['path']} does not match agent {cfg.agent.name}: {e}") from e
+    agent.policy_eval.eval()
+    return agent.policy_eval, cfg

@@ -1,0 +1,113 @@
+"""End-to-end training: every learned agent on s1 with a tiny budget, resume, determinism, bad overrides.
+
+These start real collector worker processes (spawn), so each run costs a few seconds of start-up.
+"""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from nav.checkpoint import load_checkpoint, load_policy
+from nav.logging import METRIC_COLUMNS
+from nav.train import train
+
+ROOT = Path(__file__).resolve().parents[1]
+AGENTS = ["ddpg", "sac", "pddrl", "pdsrl", "ddpg_p", "sac_p", "pddrl_p", "pdsrl_p"]
+TINY = [
+    "scenario=s1", "device=cpu", "logger=none", "progress=false",
+    "collector.total_frames=300", "collector.frames_per_batch=100", "collector.num_workers=2",
+    "collector.envs_per_worker=2", "collector.init_random_frames=100",
+    "optim.batch_size=32", "optim.utd_ratio=0.5", "replay.size=2000", "agent.hidden=[32,32]",
+    "env.max_steps=40", "eval.every_frames=200", "eval.trials_per_target=1", "eval.final_trials_per_target=1",
+    "checkpoint.every_frames=200", "log_every_frames=100",
+]
+
+
+def make_cfg(*overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        return compose("train", overrides=[*TINY, *overrides])
+
+
+def read_metrics(run_dir):
+    with open(run_dir / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("agent", AGENTS)
+def test_every_agent_trains_on_s1(agent, tmp_path):
+    cfg = make_cfg(f"agent={agent}")
+    assert cfg.replay.prioritized == agent.endswith("_p")
+    torch.manual_seed(0)
+    summary = train(cfg, tmp_path)
+    assert summary["frames"] == 300 and summary["updates"] > 0
+    rows = read_metrics(tmp_path)
+    assert list(rows[0].keys()) == list(METRIC_COLUMNS)
+    assert [int(r["frames"]) for r in rows] == [100, 200, 300]
+    trained = [r for r in rows if r["loss_value"]]
+    assert trained and all(float(r["loss_value"]) == float(r["loss_value"]) for r in trained)
+    if agent.endswith("_p"):
+        assert float(trained[-1]["beta"]) > 0.4  # annealed towards 1
+    # the checkpoint loads into an evaluation policy whose weights moved away from a fresh agent's
+    ckpt = load_checkpoint(tmp_path)
+    assert ckpt["agent"] == agent and ckpt["frames"] == 300
+    policy, _ = load_policy(tmp_path)
+    from torchrl.data import Bounded
+
+    from nav.agents import make_agent
+
+    torch.manual_seed(0)
+    fresh = make_agent(cfg, Bounded(-1.0, 1.0, shape=(2,))).policy_eval
+    moved = [not torch.equal(a, b) for a, b in zip(policy.parameters(), fresh.parameters(), strict=True)]
+    assert any(moved)
+    assert (tmp_path / "eval_final" / "summary.json").is_file()
+    assert (tmp_path / "summary.json").is_file()
+
+
+def test_resume_continues_the_same_run(tmp_path):
+    first = train(make_cfg("agent=sac"), tmp_path)
+    ck1 = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    step1 = max(s["step"].item() for s in ck1["state"]["optim"]["actor"]["state"].values())
+    assert ck1["replay"] is not None and ck1["frames"] == 300
+    second = train(make_cfg("agent=sac", "collector.total_frames=600", f"resume={tmp_path}"), tmp_path / "ignored")
+    assert second["frames"] == 600 and second["updates"] > first["updates"]
+    ck2 = load_checkpoint(tmp_path / "checkpoints" / "final.pt")
+    step2 = max(s["step"].item() for s in ck2["state"]["optim"]["actor"]["state"].values())
+    assert step2 == second["updates"] > step1 == first["updates"]  # Adam continued, not restarted
+    assert [int(r["frames"]) for r in read_metrics(tmp_path)] == [100, 200, 300, 400, 500, 600]
+    assert not (tmp_path / "ignored").exists()
+    # a checkpoint of another agent is refused, naming it
+    with pytest.raises(ValueError, match="agent='sac'"):
+        train(make_cfg("agent=ddpg", "collector.total_frames=900", f"resume={tmp_path}"), tmp_path / "x")
+
+
+def test_same_seed_same_metrics_with_one_worker(tmp_path):
+    over = ["agent=pdsrl", "collector.num_workers=1", "eval.every_frames=0", "seed=3"]
+    runs = []
+    for i in range(2):
+        train(make_cfg(*over), tmp_path / str(i))
+        runs.append(read_metrics(tmp_path / str(i)))
+    keys = ["frames", "updates", "episodes", "episode_reward_ma", "loss_actor", "loss_value", "alpha"]
+    assert [[r[k] for k in keys] for r in runs[0]] == [[r[k] for k in keys] for r in runs[1]]
+    assert runs[0][-1]["loss_value"]  # updates happened, so the comparison covers learning
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "nav.train", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_unknown_agent_is_named():
+    out = run_cli("agent=nope")
+    assert out.returncode != 0
+    assert "nope" in out.stderr and "agent" in out.stderr
+
+
+def test_bad_value_is_named(tmp_path):
+    out = run_cli("replay.size=-1", f"hydra.run.dir={tmp_path}", "logger=none")
+    assert out.returncode != 0
+    assert "replay.size" in out.stderr and "-1" in out.stderr
