@@ -1,0 +1,374 @@
+"""Batched numpy/MuJoCo core of the navigation environment (SPEC §1-§2); shared by the TorchRL and gymnasium envs.
+
+Design (measured on this machine, see experiments/bench_env.py):
+
+* **Kinematics are integrated analytically**, not by the physics engine. A differential-drive robot commanded
+  (v, w) for one control period dt = 0.2 s (SPEC §1) follows the unicycle model exactly:
+  ``x += v/w (sin(yaw + w dt) - sin yaw)``, ``y -= v/w (cos(yaw + w dt) - cos yaw)``, ``yaw += w dt``
+  (straight line when w = 0). Doing this in numpy for all robots at once is exact to float64 rounding
+  (the SPEC asks for 1 mm) and costs ~1 us for the whole batch, whereas velocity actuators + substeps would
+  only approximate it and multiply the MuJoCo work by the number of substeps.
+* **MuJoCo does geometry only.** The robot is a kinematic planar base (slide x, slide y, hinge yaw;
+  mjcf/robot.xml); its qpos is written and ``mujoco.rollout`` evaluates the sensors for the whole batch in one
+  C++ call (one ``mj_step`` per robot with qvel = 0 and gravity/contacts/constraints disabled, so the pose
+  does not move and the sensor values are those of the written pose -- tested against ``mj_forward``); for
+  batches of <= 4 robots a loop of ``mj_kinematics`` + ``mj_sensorPos`` is used instead (cheaper per call,
+  same values, tested). Measured at 32 robots: ~5 us of MuJoCo per robot-step, ~85 us of numpy per batch
+  step, ~190 us of TorchRL ``step_and_maybe_reset`` overhead per batch step. Sensors: the 24
+  ``rangefinder`` beams (they never see the geoms of their own body, so the robot is invisible to its lidar)
+  and one ``distance`` (``mjSENS_GEOMDIST``) sensor per wall/obstacle geom, added here through ``MjSpec``, that
+  gives the signed robot-obstacle distance (<= 0: touching/penetrating), so any user arena works unchanged.
+* Collision (SPEC §2) = raw (noise-free, unclipped) lidar minimum < ``collision_range`` OR signed body
+  distance <= 0. Goal = distance to target < ``goal_radius``. If both happen in the same step the outcome is
+  a collision (the conservative choice). Truncation at ``max_steps`` only when not terminated.
+
+Realism knobs (SPEC §1, all off by default, all drawn from the sim's own seeded generator):
+``range_noise_std`` (Gaussian noise on every observed range, before clipping), ``beam_dropout`` (each beam
+independently reads range_max with this probability), ``action_delay`` (the command applied at step t is the
+one issued at step t - k; (v, w) = (0, 0) before the first k commands of an episode), ``velocity_scale``
+(applied (v, w) are multiplied by it, e.g. 0.8 as the authors did on the real robot).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from nav.scenarios import (
+    GOAL_CLEARANCE,
+    LIDAR_SENSORS,
+    NUM_BEAMS,
+    ROBOT_COLLISION_GEOM,
+    Scenario,
+    load_scenario,
+)
+
+DT = 0.2  # control period (s), SPEC §1
+RANGE_MIN = 0.12  # LDS-01 range (m), SPEC §1
+RANGE_MAX = 3.5
+BEAM_ANGLES = np.deg2rad(15.0 * np.arange(NUM_BEAMS))  # beam i at yaw 15 i deg, counter-clockwise
+DIST_CUTOFF = 0.05  # distance sensors report min(distance, cutoff)
+ROBOT_RADIUS = 0.105  # chassis radius (m), mjcf/robot.xml
+
+# outcome codes (contract)
+RUNNING, GOAL, COLLISION, TIMEOUT = 0, 1, 2, 3
+
+
+def wrap_angle(a):
+    """Wrap angles to [-pi, pi]."""
+    return np.arctan2(np.sin(a), np.cos(a))
+
+
+def unicycle_step(pose: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float = DT) -> np.ndarray:
+    """Exact unicycle integration of constant (v, w) over dt for a batch of poses [N, 3] (x, y, yaw).
+
+    Chord form of the closed-form arc: with h = w dt / 2 the displacement is v dt sin(h)/h along the mid-arc
+    heading yaw + h -- the same as x += v/w (sin(yaw + w dt) - sin yaw), y -= v/w (cos(yaw + w dt) - cos yaw)
+    (sin(a + 2h) - sin a = 2 sin h cos(a + h)), and a straight line when w = 0 (sin(h)/h = 1, no branch).
+    """
+    h = w * (0.5 * dt)
+    sinc = np.divide(np.sin(h), h, out=np.ones_like(h), where=h != 0.0)  # sin(h)/h, 1 at h = 0
+    chord = v * dt * sinc
+    mid = pose[:, 2] + h
+    out = np.empty_like(pose)
+    out[:, 0] = pose[:, 0] + chord * np.cos(mid)
+    out[:, 1] = pose[:, 1] + chord * np.sin(mid)
+    out[:, 2] = wrap_angle(mid + h)
+    return out
+
+
+def build_model(scenario: Scenario) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray]:
+    """Compile the scenario with one robot-obstacle distance sensor per obstacle geom.
+
+    Returns (model, lidar sensordata indices [24], distance sensordata indices [n_obstacles]).
+    """
+    spec = mujoco.MjSpec.from_file(str(scenario.xml_path))
+    model0 = spec.compile()
+    # name every geom so that sensors can reference it (names are only needed here)
+    for i, g in enumerate(spec.geoms):
+        if not g.name:
+            g.name = f"_nav_geom_{i}"
+    model0 = spec.compile()
+    obstacle_names = []
+    for g in range(model0.ngeom):
+        if model0.body_weldid[model0.geom_bodyid[g]] != 0:
+            continue
+        if model0.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE or model0.geom_rgba[g, 3] == 0:
+            continue
+        obstacle_names.append(mujoco.mj_id2name(model0, mujoco.mjtObj.mjOBJ_GEOM, g))
+    for name in obstacle_names:
+        spec.add_sensor(
+            name=f"_nav_dist_{name}", type=mujoco.mjtSensor.mjSENS_GEOMDIST,
+            objtype=mujoco.mjtObj.mjOBJ_GEOM, objname=ROBOT_COLLISION_GEOM,
+            reftype=mujoco.mjtObj.mjOBJ_GEOM, refname=name, cutoff=DIST_CUTOFF,
+        )
+    model = spec.compile()
+    # geometry only: the pose is written, never integrated (see module docstring)
+    model.opt.timestep = DT
+    model.opt.gravity[:] = 0.0
+    model.opt.disableflags |= (mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+                               | mujoco.mjtDisableBit.mjDSBL_GRAVITY | mujoco.mjtDisableBit.mjDSBL_WARMSTART)
+    lidar_idx = np.array([model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, s)]
+                          for s in LIDAR_SENSORS])
+    dist_idx = np.array([model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, f"_nav_dist_{n}")]
+                         for n in obstacle_names], dtype=np.int64)
+    return model, lidar_idx, dist_idx
+
+
+class Sensor:
+    """Evaluates lidar + body distance for a batch of poses.
+
+    Backend: one ``mujoco.rollout`` call for the whole batch (C++, optional thread pool), or, for batches of
+    at most ``loop_below`` robots where the rollout's fixed per-call cost dominates, a plain loop of
+    ``mj_kinematics`` + ``mj_sensorPos`` on one MjData (the same sensor values, tested).
+    """
+
+    def __init__(self, scenario: Scenario, nthread: int = 1, loop_below: int = 4):
+        self.model, self.lidar_idx, self.dist_idx = build_model(scenario)
+        self.nthread = max(1, int(nthread))
+        self.loop_below = int(loop_below)
+        self.datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
+        self._rollout = mj_rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        self.nstate = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        # locate qpos inside the full-physics state vector (time comes first)
+        d = self.datas[0]
+        d.qpos[:] = [11.0, 22.0, 33.0]
+        st = np.empty(self.nstate)
+        mujoco.mj_getState(self.model, d, st, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        self.qpos_adr = int(np.flatnonzero(st == 11.0)[0])
+        assert st[self.qpos_adr + 1] == 22.0 and st[self.qpos_adr + 2] == 33.0
+        d.qpos[:] = 0.0
+        self._buffers: dict = {}
+        # sensor blocks as slices when contiguous (they are: robot.xml's lidar first, distances appended)
+        li, di = self.lidar_idx, self.dist_idx
+        self._lidar_sl = slice(int(li[0]), int(li[0]) + len(li)) if (np.diff(li) == 1).all() else li
+        self._dist_sl = (slice(int(di[0]), int(di[0]) + len(di)) if len(di) and (np.diff(di) == 1).all() else di)
+
+    def sensordata(self, pose: np.ndarray, backend: str | None = None) -> np.ndarray:
+        """pose [M, 3] -> raw sensordata [M, nsensordata] at exactly those poses."""
+        m = len(pose)
+        if backend == "loop" or (backend is None and m <= self.loop_below):
+            model, d = self.model, self.datas[0]
+            sd = np.empty((m, model.nsensordata))
+            for i in range(m):
+                d.qpos[:] = pose[i]
+                mujoco.mj_kinematics(model, d)
+                mujoco.mj_sensorPos(model, d)
+                sd[i] = d.sensordata
+            return sd
+        buf = self._buffers.get(m)
+        if buf is None:  # per-batch-size buffers, so the C++ call skips all Python-side checks and allocations
+            buf = self._buffers[m] = ([self.model] * m, np.zeros((m, self.nstate)), np.empty((m, 1, self.nstate)),
+                                      np.empty((m, 1, self.model.nsensordata)))
+        models, state, state_out, sd = buf
+        state[:, self.qpos_adr:self.qpos_adr + 3] = pose
+        self._rollout.rollout(models, self.datas, state, nstep=1, skip_checks=True, state=state_out, sensordata=sd)
+        return sd[:, 0]
+
+    def __call__(self, pose: np.ndarray, backend: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """pose [M, 3] -> (raw ranges [M, 24] with no hit = +inf, signed body distance [M] (cutoff 0.05 m))."""
+        sd = self.sensordata(pose, backend)
+        ranges = sd[:, self._lidar_sl]
+        ranges = np.where(ranges < 0, np.inf, ranges)  # rangefinder: -1 = no hit
+        dist = sd[:, self._dist_sl].min(axis=1) if len(self.dist_idx) else np.full(len(pose), DIST_CUTOFF)
+        return ranges, dist
+
+
+class NavSim:
+    """Batched navigation core: ``num_envs`` robots in one scenario, numpy in / numpy out.
+
+    State: pose [N, 3], target [N, 2], steps [N], the action-delay queue; ``last`` holds the latest
+    observation arrays (observation, lidar, pose, target, outcome) so partial resets leave other robots intact.
+    """
+
+    def __init__(
+        self,
+        scenario: str | Scenario,
+        num_envs: int = 1,
+        seed: int | None = None,
+        *,
+        max_steps: int = 500,
+        v_range: tuple[float, float] = (-0.12, 0.15),
+        w_range: tuple[float, float] = (-1.0, 1.0),
+        goal_radius: float = 0.25,
+        collision_range: float = 0.12,
+        range_noise_std: float = 0.0,
+        beam_dropout: float = 0.0,
+        action_delay: int = 0,
+        velocity_scale: float = 1.0,
+        nthread: int = 1,
+    ):
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        self.num_envs = int(num_envs)
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.max_steps = int(max_steps)
+        self.v_range = tuple(float(v) for v in v_range)
+        self.w_range = tuple(float(v) for v in w_range)
+        self.goal_radius = float(goal_radius)
+        self.collision_range = float(collision_range)
+        if range_noise_std < 0 or not 0 <= beam_dropout <= 1 or action_delay < 0 or int(action_delay) != action_delay:
+            raise ValueError(f"bad realism knobs: range_noise_std={range_noise_std}, beam_dropout={beam_dropout}, "
+                             f"action_delay={action_delay}")
+        self.range_noise_std = float(range_noise_std)
+        self.beam_dropout = float(beam_dropout)
+        self.action_delay = int(action_delay)
+        self.velocity_scale = float(velocity_scale)
+        self.range_min, self.range_max = RANGE_MIN, RANGE_MAX
+        self.beam_angles = BEAM_ANGLES.copy()
+        self.sensor = Sensor(self.scenario, nthread=nthread)
+
+        n = self.num_envs
+        self.pose = np.tile(np.asarray(self.scenario.start_pose, dtype=np.float64), (n, 1))
+        self.start = self.pose.copy()
+        self.target = np.tile(self.scenario.targets[0], (n, 1)).astype(np.float64)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.queue = np.zeros((n, self.action_delay, 2))  # pending physical (v, w) commands, oldest first
+        self.last: dict[str, np.ndarray] = {}
+        self.set_seed(seed)
+
+    # ------------------------------------------------------------------ seeding / goals
+    def set_seed(self, seed: int | None) -> None:
+        """Seed the goal sampler and the noise knobs (independent streams from one SeedSequence)."""
+        ss = np.random.SeedSequence(seed)
+        goal_ss, noise_ss = ss.spawn(2)
+        self.goal_rng = np.random.default_rng(goal_ss)
+        self.noise_rng = np.random.default_rng(noise_ss)
+
+    def sample_goals(self, start_xy: np.ndarray) -> np.ndarray:
+        """Uniform training goals in the goal region, rejecting points within 0.3 m of an obstacle or wall and
+        within ``goal_radius`` of the start (SPEC §2); vectorised rejection sampling, one start per row."""
+        m = len(start_xy)
+        out = np.empty((m, 2))
+        todo = np.arange(m)
+        xmin, xmax, ymin, ymax = self.scenario.goal_region
+        for _ in range(1000):
+            if len(todo) == 0:
+                return out
+            k = len(todo)
+            cand = self.goal_rng.uniform((xmin, ymin), (xmax, ymax), size=(k, 4, 2))
+            ok = (self.scenario.distance_to_obstacles(cand) >= GOAL_CLEARANCE) & (
+                np.linalg.norm(cand - start_xy[todo, None, :], axis=-1) >= self.goal_radius)
+            has = ok.any(axis=1)
+            first = ok.argmax(axis=1)
+            out[todo[has]] = cand[has, first[has]]
+            todo = todo[~has]
+        raise RuntimeError(f"could not sample free training goals in scenario {self.scenario.name!r}: "
+                           f"goal_region {self.scenario.goal_region} has (almost) no free space")
+
+    # ------------------------------------------------------------------ observation
+    def _observe(self, pose: np.ndarray, target: np.ndarray):
+        raw, dist = self.sensor(pose)
+        obs = np.empty((len(pose), NUM_BEAMS + 2), dtype=np.float32)
+        if self.range_noise_std > 0 or self.beam_dropout > 0:
+            r = np.minimum(raw, self.range_max)
+            if self.range_noise_std > 0:
+                r = r + self.noise_rng.normal(0.0, self.range_noise_std, r.shape)
+            if self.beam_dropout > 0:
+                r[self.noise_rng.random(r.shape) < self.beam_dropout] = self.range_max
+        else:
+            r = raw
+        # clip to [range_min, range_max] (no hit = inf -> range_max); ufuncs: np.clip's wrapper costs ~10 us
+        np.minimum(np.maximum(r, self.range_min), self.range_max, out=obs[:, :NUM_BEAMS], casting="same_kind")
+        dx = target[:, 0] - pose[:, 0]
+        dy = target[:, 1] - pose[:, 1]
+        dist_t = np.hypot(dx, dy)
+        obs[:, NUM_BEAMS] = dist_t
+        obs[:, NUM_BEAMS + 1] = wrap_angle(np.arctan2(dy, dx) - pose[:, 2])
+        collision = (raw.min(axis=1) < self.collision_range) | (dist <= 0.0)
+        return obs, obs[:, :NUM_BEAMS].copy(), dist_t, collision
+
+    # ------------------------------------------------------------------ reset / step
+    def reset(self, mask=None, start_pose=None, target=None) -> dict[str, np.ndarray]:
+        """Reset the robots where ``mask`` [N] is True (all if None) to ``start_pose`` [N, 3] (default: the
+        scenario's) and ``target`` [N, 2] (default: fresh training goals). Rows of start_pose/target outside
+        the mask are ignored. Returns the full current observation dict (untouched robots keep theirs)."""
+        n = self.num_envs
+        idx = np.arange(n) if mask is None or not self.last else np.flatnonzero(np.asarray(mask, bool).reshape(n))
+        if len(idx):
+            if start_pose is None:
+                start = np.tile(np.asarray(self.scenario.start_pose, dtype=np.float64), (len(idx), 1))
+            else:
+                start = np.asarray(start_pose, dtype=np.float64).reshape(n, 3)[idx]
+            start[:, 2] = wrap_angle(start[:, 2])
+            if start_pose is not None:
+                self._check_points(start[:, :2], 0.0, "start_pose")
+            if target is None:
+                tgt = self.sample_goals(start[:, :2])
+            else:
+                tgt = np.asarray(target, dtype=np.float64).reshape(n, 2)[idx]
+                self._check_points(tgt, 0.0, "target")
+            self.pose[idx] = start
+            self.start[idx] = start
+            self.target[idx] = tgt
+            self.steps[idx] = 0
+            self.queue[idx] = 0.0
+            self._target32 = self.target.astype(np.float32)
+            obs, lidar, _, _ = self._observe(start, tgt)
+            if not self.last:
+                self.last = {"observation": obs, "lidar": lidar, "pose": start.astype(np.float32),
+                             "target": tgt.astype(np.float32), "outcome": np.zeros((n, 1), np.int64)}
+            else:
+                self.last = {k: v.copy() for k, v in self.last.items()}
+                self.last["observation"][idx] = obs
+                self.last["lidar"][idx] = lidar
+                self.last["pose"][idx] = start
+                self.last["target"][idx] = tgt
+                self.last["outcome"][idx] = RUNNING
+        out = dict(self.last)
+        z = np.zeros((n, 1), dtype=bool)
+        out["terminated"], out["truncated"], out["done"] = z, z.copy(), z.copy()
+        return out
+
+    def _check_points(self, xy: np.ndarray, clearance: float, what: str) -> None:
+        d = self.scenario.distance_to_obstacles(xy)
+        bad = np.flatnonzero(d <= clearance)
+        if len(bad):
+            p = xy[bad[0]]
+            raise ValueError(f"{what} ({p[0]:g}, {p[1]:g}) is inside an obstacle of scenario {self.scenario.name!r} "
+                             f"(footprint distance {d[bad[0]]:.3f} m <= {clearance} m)")
+
+    def scale_action(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Affine map of a in [-1, 1]^2 (clipped) to v in v_range, w in w_range (SPEC §1)."""
+        a = np.minimum(np.maximum(np.asarray(action, dtype=np.float64).reshape(self.num_envs, 2), -1.0), 1.0)
+        (v0, v1), (w0, w1) = self.v_range, self.w_range
+        v = (v0 + v1) * 0.5 + a[:, 0] * ((v1 - v0) * 0.5)
+        w = (w0 + w1) * 0.5 + a[:, 1] * ((w1 - w0) * 0.5)
+        return v, w
+
+    def step(self, action: np.ndarray) -> dict[str, np.ndarray]:
+        """Advance every robot by one control period with ``action`` [N, 2] in [-1, 1]."""
+        v, w = self.scale_action(action)
+        if self.action_delay:
+            applied = self.queue[:, 0].copy()
+            self.queue[:, :-1] = self.queue[:, 1:]
+            self.queue[:, -1, 0] = v
+            self.queue[:, -1, 1] = w
+            v, w = applied[:, 0], applied[:, 1]
+        if self.velocity_scale != 1.0:
+            v, w = v * self.velocity_scale, w * self.velocity_scale
+        self.pose = unicycle_step(self.pose, v, w)
+        self.steps += 1
+        obs, lidar, dist_t, collision = self._observe(self.pose, self.target)
+        goal = dist_t < self.goal_radius
+        goal &= ~collision
+        terminated = collision | goal
+        truncated = self.steps >= self.max_steps
+        truncated &= ~terminated
+        outcome = np.zeros((self.num_envs, 1), dtype=np.int64)
+        outcome[truncated, 0] = TIMEOUT
+        outcome[goal, 0] = GOAL
+        outcome[collision, 0] = COLLISION
+        reward = np.zeros((self.num_envs, 1), dtype=np.float32)
+        reward[goal, 0] = 200.0
+        reward[collision, 0] = -20.0
+        pose32 = self.pose.astype(np.float32)
+        self.last = {"observation": obs, "lidar": lidar, "pose": pose32, "target": self._target32, "outcome": outcome}
+        return {"observation": obs, "lidar": lidar, "pose": pose32, "target": self._target32.copy(),
+                "outcome": outcome, "reward": reward, "terminated": terminated[:, None],
+                "truncated": truncated[:, None], "done": (terminated | truncated)[:, None]}
+
+
+__all__ = ["NavSim", "Sensor", "build_model", "unicycle_step", "wrap_angle", "BEAM_ANGLES", "DT", "RANGE_MIN",
+           "RANGE_MAX", "RUNNING", "GOAL", "COLLISION", "TIMEOUT", "ROBOT_RADIUS"]
