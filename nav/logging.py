@@ -77,7 +77,7 @@ class RerunLogger(Logger):
 
         Path(self.log_dir).mkdir(parents=True, exist_ok=True)
         self.path = Path(self.log_dir) / "train.rrd"
-        rec = rr.RecordingStream(f"nav/{self.exp_name}")
+        rec = rr.RecordingStream(f"nav_{self.exp_name}")
         rec.save(str(self.path))
         return rec
 

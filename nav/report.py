@@ -1,0 +1,478 @@
+"""Paper tables and figures from evaluation and training directories (SPEC §6; paper Table I, II, Fig. 4-6).
+
+    python -m nav.report runs/paper                   # writes runs/paper/report/
+    python -m nav.report sweepA sweepB --out report/  # several sweep dirs are merged
+
+Directory layout read (everything is discovered recursively under the given dirs, any depth):
+
+* **evaluations**: every ``summary.json`` written by ``nav.evaluate`` is one evaluation. Fields used:
+  ``approach`` (bba ddpg sac ddpg_p sac_p pddrl pdsrl pddrl_p pdsrl_p; falls back to ``agent``), ``scenario``
+  (the evaluation scenario), ``train_scenario`` (null for BBA), ``seed`` (the training seed), ``success`` /
+  ``collision`` / ``timeout`` (%), ``mean_path_length``, ``mean_steps_to_goal``, ``run_dir`` (the training run,
+  optional). Beside it: ``trials.csv`` (per-trial rows, used for paired comparisons) and ``trajectories.npz``
+  (paths + arena obstacles, used for the trajectory figures). The same (approach, scenario, train_scenario,
+  seed) found twice: the newest file wins.
+* **training runs**: a ``metrics.csv`` (columns ``frames`` and ``episode_reward_ma``; missing columns are
+  tolerated: ``episode_reward`` is smoothed instead, the row number replaces ``frames``) either in a
+  summary's ``run_dir`` or in any directory that also holds ``.hydra/config.yaml`` (``agent.name``,
+  ``scenario.name``, ``seed``).
+
+``nav.paper`` writes ``<sweep>/train/<approach>/<scenario>/seed<k>/`` and
+``<sweep>/eval/<approach>/<scenario>/seed<k>/`` (``scenario`` = ``extra`` for the Table II runs of the S3
+models), which is one instance of this layout.
+
+Outputs (in ``--out``, default ``<first dir>/report``): ``table1.md`` / ``table1.csv`` (rows = S1-S4, columns
+= BBA + the 8 learned approaches, success %: mean over seeds and, with several seeds, a 95% percentile
+bootstrap CI from ``torchrl.collectors.bootstrap_estimate``; the paper's value beside ours),
+``table1_detail.csv`` (all metrics per cell), ``table2.md`` / ``table2.csv`` (extra scenario, models trained
+on S3: success and crash %), ``comparisons.md`` / ``.csv`` (``torchrl.collectors.paired_comparison`` of the
+distributional vs scalar critics and prioritized vs uniform replay, paired by seed, or by trial with one
+seed), ``fig4_training_reward.png`` and ``fig5_trajectories_<scenario>.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+
+import numpy as np
+
+APPROACHES = ("bba", "ddpg", "sac", "ddpg_p", "sac_p", "pddrl", "pdsrl", "pddrl_p", "pdsrl_p")
+LABELS = dict(zip(APPROACHES, ("BBA", "DDPG", "SAC", "DDPG-P", "SAC-P", "PDDRL", "PDSRL", "PDDRL-P", "PDSRL-P"), strict=True))
+TABLE1_SCENARIOS = ("s1", "s2", "s3", "s4")
+EXTRA = "extra"
+
+#: Paper Table I, simulation success % (SPEC §6).
+PAPER_TABLE1 = {
+    "s1": dict.fromkeys(APPROACHES, 100.0),
+    "s2": dict(zip(APPROACHES, (62, 100, 0, 85, 64, 100, 100, 100, 100), strict=True)),
+    "s3": dict(zip(APPROACHES, (75, 74, 0, 75, 0, 100, 100, 70, 100), strict=True)),
+    "s4": dict(zip(APPROACHES, (73, 81, 25, 92, 0, 83, 98, 76, 100), strict=True)),
+}
+#: Paper Table II, extra scenario, models trained on S3, 12 trials: (success %, crash %).
+PAPER_TABLE2 = {"ddpg": (58.3, 41.6), "ddpg_p": (100.0, 0.0), "pddrl": (100.0, 0.0), "pdsrl": (75.0, 8.3), "pdsrl_p": (100.0, 0.0)}
+#: Paired comparisons (first vs second): distributional vs scalar critic, prioritized vs uniform replay.
+COMPARISONS = (
+    ("pddrl", "ddpg"), ("pdsrl", "sac"), ("pddrl_p", "ddpg_p"), ("pdsrl_p", "sac_p"),
+    ("ddpg_p", "ddpg"), ("sac_p", "sac"), ("pddrl_p", "pddrl"), ("pdsrl_p", "pdsrl"),
+)
+METRICS = ("success", "collision", "timeout", "mean_path_length", "mean_steps_to_goal")
+
+
+# ------------------------------------------------------------------------------------------ discovery
+def find_evaluations(dirs) -> list[dict]:
+    """All summary.json under ``dirs`` as dicts (plus ``_dir``), deduplicated (newest wins)."""
+    found: dict[tuple, tuple[float, dict]] = {}
+    for d in dirs:
+        for p in sorted(pathlib.Path(d).rglob("summary.json")):
+            try:
+                s = json.loads(p.read_text())
+            except (OSError, json.JSONDecodeError) as e:
+                print(f"[nav.report] skipping unreadable {p}: {e}", file=sys.stderr)
+                continue
+            if not isinstance(s, dict) or "success" not in s or "scenario" not in s:
+                continue
+            s["approach"] = str(s.get("approach") or s.get("agent") or "policy").lower()
+            s["scenario"] = str(s["scenario"]).lower()
+            ts = s.get("train_scenario")
+            s["train_scenario"] = None if ts in (None, "None", "null") else str(ts).lower()
+            s["seed"] = int(s.get("seed") or 0)
+            s["_dir"] = str(p.parent)
+            key = (s["approach"], s["scenario"], s["train_scenario"], s["seed"])
+            mtime = p.stat().st_mtime
+            if key not in found or mtime >= found[key][0]:
+                found[key] = (mtime, s)
+    return [v[1] for v in found.values()]
+
+
+def _is_table1(s: dict) -> bool:
+    return s["scenario"] in TABLE1_SCENARIOS and (s["train_scenario"] in (None, s["scenario"]))
+
+
+def _is_table2(s: dict) -> bool:
+    return s["scenario"] == EXTRA and s["train_scenario"] in (None, "s3")
+
+
+def find_training_runs(dirs, evaluations=()) -> list[dict]:
+    """Training runs with a metrics.csv: {approach, scenario, seed, metrics_path}."""
+    runs: dict[str, dict] = {}
+    for s in evaluations:
+        rd = s.get("run_dir")
+        if rd and (pathlib.Path(rd) / "metrics.csv").is_file() and s.get("train_scenario"):
+            runs[str(pathlib.Path(rd).resolve())] = {
+                "approach": s["approach"], "scenario": s["train_scenario"], "seed": s["seed"],
+                "metrics_path": pathlib.Path(rd) / "metrics.csv",
+            }
+    for d in dirs:
+        for m in pathlib.Path(d).rglob("metrics.csv"):
+            key = str(m.parent.resolve())
+            cfg_path = m.parent / ".hydra" / "config.yaml"
+            if key in runs or not cfg_path.is_file():
+                continue
+            try:
+                import yaml
+
+                cfg = yaml.safe_load(cfg_path.read_text()) or {}
+                agent = cfg.get("agent") or {}
+                scen = cfg.get("scenario") or {}
+                runs[key] = {
+                    "approach": str(agent.get("name")).lower(),
+                    "scenario": str(scen.get("name") if isinstance(scen, dict) else scen).lower(),
+                    "seed": int(cfg.get("seed") or 0),
+                    "metrics_path": m,
+                }
+            except Exception as e:  # a foreign or broken config: skip it, say so
+                print(f"[nav.report] skipping {m}: {e}", file=sys.stderr)
+    return list(runs.values())
+
+
+# ------------------------------------------------------------------------------------------ statistics
+def estimate(values, seed: int = 0) -> dict:
+    """Mean over seeds and a 95% percentile bootstrap CI (torchrl.collectors.bootstrap_estimate)."""
+    import torch
+    from torchrl.collectors import bootstrap_estimate
+
+    v = [float(x) for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    if not v:
+        return {"n": 0, "mean": None, "ci_low": None, "ci_high": None}
+    r = bootstrap_estimate(
+        torch.tensor(v, dtype=torch.float64), statistic="mean", confidence=0.95, num_resamples=2000,
+        generator=torch.Generator().manual_seed(seed),
+    )
+    return {"n": len(v), "mean": float(r["estimate"]), "ci_low": float(r["ci_low"]), "ci_high": float(r["ci_high"])}
+
+
+def cell_stats(evals: list[dict]) -> dict:
+    out = {}
+    for m in METRICS:
+        e = estimate([s.get(m) for s in evals])
+        out.update({f"{m}_{k}": v for k, v in e.items() if k != "n"})
+        out.setdefault("n_seeds", e["n"])
+    out["n_seeds"] = len(evals)
+    out["seeds"] = sorted(s["seed"] for s in evals)
+    return out
+
+
+def _trial_success(s: dict):
+    p = pathlib.Path(s["_dir"]) / "trials.csv"
+    if not p.is_file():
+        return None
+    import pandas as pd
+
+    t = pd.read_csv(p)
+    return (t["outcome_code"].to_numpy() == 1).astype(float) * 100.0
+
+
+def compare(evals: list[dict]) -> list[dict]:
+    """Paired comparisons (COMPARISONS) per scenario with torchrl.collectors.paired_comparison."""
+    import torch
+    from torchrl.collectors import paired_comparison
+
+    by = {}
+    for s in evals:
+        by.setdefault((s["approach"], s["scenario"], s["train_scenario"]), {})[s["seed"]] = s
+    rows = []
+    scen_keys = sorted({(s["scenario"], s["train_scenario"]) for s in evals}, key=str)
+    for scen, train in scen_keys:
+        for a, b in COMPARISONS:
+            A, B = by.get((a, scen, train)), by.get((b, scen, train))
+            if not A or not B:
+                continue
+            common = sorted(set(A) & set(B))
+            if not common:
+                continue
+            if len(common) >= 2:
+                unit = "seed"
+                x = torch.tensor([A[k]["success"] for k in common], dtype=torch.float64)
+                y = torch.tensor([B[k]["success"] for k in common], dtype=torch.float64)
+            else:
+                ta, tb = _trial_success(A[common[0]]), _trial_success(B[common[0]])
+                if ta is None or tb is None or len(ta) != len(tb):
+                    continue
+                unit = "trial"
+                x, y = torch.tensor(ta), torch.tensor(tb)
+            r = paired_comparison(x, y, statistic="mean", num_resamples=2000, generator=torch.Generator().manual_seed(0))
+            rows.append({
+                "scenario": scen, "train_scenario": train, "first": a, "second": b, "unit": unit, "n": len(x),
+                "diff_success": float(r["estimate"]), "ci_low": float(r["ci_low"]), "ci_high": float(r["ci_high"]),
+                "p_improvement": float(r["probability_of_improvement"]),
+            })
+    return rows
+
+
+# ------------------------------------------------------------------------------------------ tables
+def _missing(x) -> bool:
+    return x is None or (isinstance(x, float) and math.isnan(x))
+
+
+def _fmt(mean, lo=None, hi=None, n=1, nd=1):
+    if _missing(mean):
+        return "–"
+    s = f"{mean:.{nd}f}"
+    if n > 1 and not _missing(lo):
+        s += f" [{lo:.{nd}f}, {hi:.{nd}f}]"
+    return s
+
+
+def _paper(x):
+    return "–" if _missing(x) else (f"{x:.0f}" if float(x).is_integer() else f"{x:.1f}")
+
+
+def table1(evals: list[dict]):
+    """Rows per (scenario, approach) with stats; plus the wide success table."""
+    import pandas as pd
+
+    t1 = [s for s in evals if _is_table1(s)]
+    approaches = list(APPROACHES) + sorted({s["approach"] for s in t1} - set(APPROACHES))
+    detail = []
+    for scen in TABLE1_SCENARIOS:
+        for a in approaches:
+            cell = [s for s in t1 if s["scenario"] == scen and s["approach"] == a]
+            row = {"scenario": scen, "approach": a, "paper_success": PAPER_TABLE1.get(scen, {}).get(a)}
+            row.update(cell_stats(cell) if cell else {"n_seeds": 0})
+            detail.append(row)
+    detail = pd.DataFrame(detail)
+    wide = detail.pivot(index="scenario", columns="approach", values="success_mean").reindex(
+        index=list(TABLE1_SCENARIOS), columns=approaches
+    )
+    return detail, wide, approaches
+
+
+def write_table1_md(path, detail, approaches):
+    head = "| Scenario | " + " | ".join(LABELS.get(a, a) for a in approaches) + " |"
+    lines = [
+        "# Table I — success % (ours, mean [95% bootstrap CI] over seeds; paper value in parentheses)",
+        "",
+        head,
+        "|" + "---|" * (len(approaches) + 1),
+    ]
+    for scen in TABLE1_SCENARIOS:
+        cells = []
+        for a in approaches:
+            r = detail[(detail.scenario == scen) & (detail.approach == a)].iloc[0]
+            n = 0 if _missing(r.get("n_seeds")) else int(r.get("n_seeds"))
+            ours = _fmt(r.get("success_mean"), r.get("success_ci_low"), r.get("success_ci_high"), n)
+            cells.append(f"{ours} ({_paper(r.get('paper_success'))})")
+        lines.append(f"| {scen.upper()} | " + " | ".join(cells) + " |")
+    lines += ["", "## All metrics (mean over seeds)", "",
+              "| Scenario | Approach | seeds | success % | collision % | timeout % | path length (m) | steps to goal |",
+              "|---|---|---|---|---|---|---|---|"]
+    for _, r in detail.iterrows():
+        if _missing(r.get("n_seeds")) or not r.get("n_seeds"):
+            continue
+        lines.append(
+            f"| {r.scenario.upper()} | {LABELS.get(r.approach, r.approach)} | {int(r.n_seeds)} | "
+            f"{_fmt(r.success_mean, r.success_ci_low, r.success_ci_high, int(r.n_seeds))} | "
+            f"{_fmt(r.collision_mean)} | {_fmt(r.timeout_mean)} | {_fmt(r.mean_path_length_mean, nd=2)} | "
+            f"{_fmt(r.mean_steps_to_goal_mean)} |"
+        )
+    pathlib.Path(path).write_text("\n".join(lines) + "\n")
+
+
+def table2(evals: list[dict]):
+    import pandas as pd
+
+    t2 = [s for s in evals if _is_table2(s)]
+    approaches = [a for a in APPROACHES if any(s["approach"] == a for s in t2)]
+    approaches += sorted({s["approach"] for s in t2} - set(approaches))
+    rows = []
+    for a in approaches:
+        cell = [s for s in t2 if s["approach"] == a]
+        st = cell_stats(cell)
+        paper = PAPER_TABLE2.get(a, (None, None))
+        rows.append({"approach": a, "trials_per_seed": cell[0].get("trials"), "paper_success": paper[0], "paper_crash": paper[1], **st})
+    return pd.DataFrame(rows)
+
+
+def write_table2_md(path, df):
+    lines = [
+        "# Table II — extra scenario, models trained on S3 (ours: mean [95% CI] over seeds; paper in parentheses)",
+        "",
+        "| Approach | trials | success % | crash % |",
+        "|---|---|---|---|",
+    ]
+    for _, r in df.iterrows():
+        n = int(r.n_seeds)
+        lines.append(
+            f"| {LABELS.get(r.approach, r.approach)} | {r.trials_per_seed} x {n} | "
+            f"{_fmt(r.success_mean, r.success_ci_low, r.success_ci_high, n)} ({_paper(r.paper_success)}) | "
+            f"{_fmt(r.collision_mean, r.collision_ci_low, r.collision_ci_high, n)} ({_paper(r.paper_crash)}) |"
+        )
+    if df.empty:
+        lines.append("| (no extra-scenario evaluations found) | | | |")
+    pathlib.Path(path).write_text("\n".join(lines) + "\n")
+
+
+def write_comparisons(out, rows):
+    import pandas as pd
+
+    df = pd.DataFrame(rows)
+    df.to_csv(out / "comparisons.csv", index=False)
+    lines = ["# Paired comparisons of success % (torchrl.collectors.paired_comparison, 95% bootstrap CI)", "",
+             "| Scenario | first − second | unit (n) | Δ success % | P(first > second) |", "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['scenario'].upper()} | {LABELS.get(r['first'], r['first'])} − {LABELS.get(r['second'], r['second'])} | "
+            f"{r['unit']} ({r['n']}) | {r['diff_success']:+.1f} [{r['ci_low']:+.1f}, {r['ci_high']:+.1f}] | {r['p_improvement']:.2f} |"
+        )
+    (out / "comparisons.md").write_text("\n".join(lines) + "\n")
+
+
+# ------------------------------------------------------------------------------------------ figures
+def read_reward_curve(path):
+    """(frames, moving-average episode reward) from a metrics.csv; tolerant of missing columns."""
+    import pandas as pd
+
+    try:
+        df = pd.read_csv(path)
+    except Exception as e:
+        print(f"[nav.report] cannot read {path}: {e}", file=sys.stderr)
+        return None
+    if df.empty:
+        return None
+    if "episode_reward_ma" in df:
+        y = df["episode_reward_ma"]
+    else:
+        col = next((c for c in ("episode_reward", "reward_ma", "eval_reward", "reward") if c in df), None)
+        if col is None:
+            return None
+        y = df[col].rolling(10, min_periods=1).mean()
+    x = df["frames"] if "frames" in df else pd.Series(np.arange(len(df)))
+    ok = y.notna() & x.notna()
+    return x[ok].to_numpy(float), y[ok].to_numpy(float)
+
+
+def fig_training_reward(runs, path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenarios = [s for s in (*TABLE1_SCENARIOS, EXTRA) if any(r["scenario"] == s for r in runs)]
+    scenarios += sorted({r["scenario"] for r in runs} - set(scenarios))
+    if not scenarios:
+        return False
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(4.5 * len(scenarios), 3.6), squeeze=False)
+    for ax, scen in zip(axes[0], scenarios, strict=True):
+        for k, a in enumerate([*APPROACHES, *sorted({r["approach"] for r in runs} - set(APPROACHES))]):
+            curves = [read_reward_curve(r["metrics_path"]) for r in runs if r["scenario"] == scen and r["approach"] == a]
+            curves = [c for c in curves if c is not None and len(c[0])]
+            if not curves:
+                continue
+            hi = min(c[0].max() for c in curves)
+            lo = max(c[0].min() for c in curves)
+            grid = np.linspace(lo, hi, 200) if hi > lo else np.array([lo])
+            ys = np.stack([np.interp(grid, *c) for c in curves])
+            color = f"C{k % 10}"
+            ax.plot(grid, ys.mean(0), color=color, label=f"{LABELS.get(a, a)} ({len(curves)})")
+            if len(curves) > 1:
+                ax.fill_between(grid, ys.min(0), ys.max(0), color=color, alpha=0.15)
+        ax.set_title(f"{scen.upper()}: moving-average training reward")
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("episode reward (MA)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _load_traj(s: dict):
+    p = pathlib.Path(s["_dir"]) / "trajectories.npz"
+    if not p.is_file():
+        return None
+    with np.load(p, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def fig_trajectories(evals, scenario, path) -> bool:
+    """Paper Fig. 5/6: the evaluation paths per approach over the arena (lowest seed of each approach)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nav import viz
+
+    cells = []
+    for a in [*APPROACHES, *sorted({s["approach"] for s in evals} - set(APPROACHES))]:
+        cand = sorted((s for s in evals if s["scenario"] == scenario and s["approach"] == a), key=lambda s: s["seed"])
+        for s in cand:
+            tr = _load_traj(s)
+            if tr is not None:
+                cells.append((a, s, tr))
+                break
+    if not cells:
+        return False
+    ncol = min(len(cells), 5)
+    nrow = math.ceil(len(cells) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(max(3.6 * ncol, 7.0), 3.6 * nrow + 0.4), squeeze=False)
+    for ax in axes.flat[len(cells):]:
+        ax.axis("off")
+    for ax, (a, s, tr) in zip(axes.flat, cells, strict=False):
+        arena = {k: tr[k] for k in ("obstacle_kind", "obstacle_name", "obstacle_xyyaw", "obstacle_size") if k in tr}
+        if "obstacle_kind" in arena:
+            viz.draw_arena(ax, arena, targets=tr.get("targets"), start_pose=tr.get("start_pose"))
+        viz.draw_trials(ax, tr["poses"][..., :2], tr["outcome"])
+        ax.set_title(f"{LABELS.get(a, a)} seed {s['seed']}: {s['success']:.0f}% goal", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"{scenario.upper()}: evaluation trajectories (green goal, red collision, orange timeout)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
+
+
+# ------------------------------------------------------------------------------------------ main
+def make_report(dirs, out=None) -> dict:
+    """Build every table and figure; returns {name: path} of what was written."""
+    dirs = [pathlib.Path(d) for d in dirs]
+    for d in dirs:
+        if not d.is_dir():
+            raise FileNotFoundError(f"sweep dir {d} does not exist")
+    out = pathlib.Path(out) if out is not None else dirs[0] / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    evals = find_evaluations(dirs)
+    if not evals:
+        raise FileNotFoundError(f"no summary.json (nav.evaluate output) found under {', '.join(map(str, dirs))}")
+    written = {}
+    detail, wide, approaches = table1(evals)
+    detail.to_csv(out / "table1_detail.csv", index=False)
+    wide.rename(columns=LABELS).to_csv(out / "table1.csv")
+    write_table1_md(out / "table1.md", detail, approaches)
+    written.update(table1_md=out / "table1.md", table1_csv=out / "table1.csv")
+    t2 = table2(evals)
+    t2.to_csv(out / "table2.csv", index=False)
+    write_table2_md(out / "table2.md", t2)
+    written["table2_md"] = out / "table2.md"
+    write_comparisons(out, compare(evals))
+    written["comparisons_md"] = out / "comparisons.md"
+    runs = find_training_runs(dirs, evals)
+    if fig_training_reward(runs, out / "fig4_training_reward.png"):
+        written["fig4"] = out / "fig4_training_reward.png"
+    for scen in sorted({s["scenario"] for s in evals}):
+        p = out / f"fig5_trajectories_{pathlib.Path(scen).stem}.png"
+        if fig_trajectories(evals, scen, p):
+            written[f"fig5_{scen}"] = p
+    return written
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m nav.report", description=__doc__.split("\n")[0])
+    ap.add_argument("dirs", nargs="+", help="sweep / evaluation directories (searched recursively)")
+    ap.add_argument("--out", default=None, help="output dir (default: <first dir>/report)")
+    args = ap.parse_args(argv)
+    written = make_report(args.dirs, args.out)
+    for k, v in written.items():
+        print(f"{k}: {v}")
+    print((pathlib.Path(written["table1_md"])).read_text())
+    print(json.dumps({k: str(v) for k, v in written.items()}))
+
+
+if __name__ == "__main__":
+    main()
