@@ -1,0 +1,19 @@
+# PDDRL (SPEC §4, paper §III-B): D4PG — deterministic actor + OU noise, categorical critic, N-step.
+name: pddrl                # agent name (run directories, tables)
+algo: pddrl                # model/loss family: ddpg | sac | pddrl | pdsrl
+obs_dim: 26                # observation size: 24 lidar ranges + distance + heading (SPEC §2)
+hidden: [256, 256, 256]    # hidden layers of actor and critic, ReLU (paper §III-C)
+gamma: 0.99                # discount (authors' code)
+n_steps: 5                 # N of the N-step return (SPEC §4); the bootstrap uses gamma^k, k = steps_to_next_obs
+tau: 0.001                 # soft target update rate, applied after every update (authors' code)
+delay_actor: true          # bootstrap with a target actor (D4PG)
+num_atoms: 51              # atoms of the categorical return distribution (SPEC §4)
+v_min: -20.0               # lowest atom: the collision reward (returns lie in [-20, 200])
+v_max: 200.0               # highest atom: the goal reward
+ou_theta: 0.15             # OU mean reversion (SPEC §4)
+ou_sigma: 0.3              # OU noise scale (SPEC §4)
+ou_dt: 1.0                 # OU time step: 1.0 = discrete x += theta(mu-x) + sigma*eps (torchrl default 0.01)
+ou_sigma_min: null         # anneal sigma linearly towards this (null = constant sigma)
+ou_eps_init: 1.0           # multiplier of the noise at the start
+ou_eps_end: 1.0            # multiplier after ou_annealing_steps calls of exploration_module.step() (1.0 = no annealing)
+ou_annealing_steps: 1000   # frames over which the multiplier goes from ou_eps_init to ou_eps_end

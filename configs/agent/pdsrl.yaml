@@ -1,0 +1,25 @@
+# PDSRL (SPEC §4, paper §III-C): DSAC — tanh-Gaussian actor, twin distributional critics, auto alpha, N-step.
+name: pdsrl                # agent name (run directories, tables)
+algo: pdsrl                # model/loss family: ddpg | sac | pddrl | pdsrl
+obs_dim: 26                # observation size: 24 lidar ranges + distance + heading (SPEC §2)
+hidden: [256, 256, 256]    # hidden layers of actor and critics, ReLU (paper §III-C)
+gamma: 0.99                # discount (authors' code)
+n_steps: 5                 # N of the N-step return (SPEC §4); the bootstrap uses gamma^k (authors used gamma: bug)
+tau: 0.001                 # soft target update rate, applied after every update (authors' code)
+num_qvalue_nets: 2         # twin critics (stacked parameters)
+vmap_critics: true         # evaluate the twin critics with torch.vmap (false = torchrl pseudo-vmap loop; same speed on CPU)
+variant: quantile          # quantile (the authors' DSAC) | gaussian (Duan et al. DSAC-T)
+num_quantiles: 51          # fixed quantile fractions tau_i = (2i-1)/(2N) (quantile variant)
+head: direct               # direct (MLP outputs the N quantiles) | cosine (authors' tau-embedding head, ~N x cost)
+n_cos: 64                  # cosine basis size of the cosine head
+kappa: 1.0                 # quantile Huber threshold (quantile variant)
+target_min: elementwise    # min over the twin target critics: elementwise per quantile | mean (critic with lower mean)
+tau_b: 0.005               # moving-average rate of sigma-bar (gaussian variant, DSAC-T)
+bound_xi: 3.0              # target clipping bound b = xi * sigma-bar (gaussian variant, DSAC-T)
+log_std_min: -5.0          # lower bound of the actor's log-std (authors' -20 is a bug, SPEC §7)
+log_std_max: 2.0           # upper bound of the actor's log-std (authors' 200 is a bug, SPEC §7)
+alpha_init: 1.0            # initial entropy temperature
+fixed_alpha: false         # true = keep alpha at alpha_init
+min_alpha: null            # lower clamp of alpha (null = none)
+max_alpha: null            # upper clamp of alpha (null = none)
+target_entropy: -2.0       # target entropy = -dim(action) (SPEC §4)

@@ -1,0 +1,18 @@
+# SAC (SPEC §4): tanh-Gaussian actor, twin scalar Q critics, auto-tuned alpha (torchrl SACLoss).
+name: sac                  # agent name (run directories, tables)
+algo: sac                  # model/loss family: ddpg | sac | pddrl | pdsrl
+obs_dim: 26                # observation size: 24 lidar ranges + distance + heading (SPEC §2)
+hidden: [256, 256, 256]    # hidden layers of actor and critics, ReLU (paper §III-C)
+gamma: 0.99                # discount (authors' code)
+n_steps: 1                 # n-step return length used by the replay's NStepTransform
+tau: 0.001                 # soft target update rate, applied after every update (authors' code)
+num_qvalue_nets: 2         # twin critics (stacked parameters)
+vmap_critics: true         # evaluate the twin critics with torch.vmap (false = torchrl pseudo-vmap loop; same speed on CPU)
+loss_function: l2          # critic regression loss: l2 | smooth_l1 | l1
+log_std_min: -5.0          # lower bound of the actor's log-std (authors' -20 is a bug, SPEC §7)
+log_std_max: 2.0           # upper bound of the actor's log-std (authors' 200 is a bug, SPEC §7)
+alpha_init: 1.0            # initial entropy temperature
+fixed_alpha: false         # true = keep alpha at alpha_init
+min_alpha: null            # lower clamp of alpha (null = none)
+max_alpha: null            # upper clamp of alpha (null = none)
+target_entropy: -2.0       # target entropy = -dim(action) (SPEC §4)

@@ -1,0 +1,10 @@
+# Optimisation (SPEC §4, authors' code): Adam, one optimiser per parameter group.
+lr: 5.0e-4                 # Adam learning rate of every group unless overridden below
+lr_actor: ${optim.lr}      # actor learning rate
+lr_critic: ${optim.lr}     # critic learning rate
+lr_alpha: ${optim.lr}      # entropy-temperature learning rate (sac, pdsrl)
+batch_size: 256            # transitions per update
+utd_ratio: 1.0             # gradient updates per collected environment step
+eps: 1.0e-8                # Adam epsilon
+weight_decay: 0.0          # Adam L2 weight decay (actor and critic)
+grad_clip: null            # max global grad norm per optimiser (null = no clipping)

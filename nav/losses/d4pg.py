@@ -1,0 +1,175 @@
+"""PDDRL loss: D4PG's categorical critic + deterministic actor (Barth-Maron et al. 2018; SPEC §4; paper §III-B).
+
+Written as a torchrl ``LossModule`` in the shape of torchrl's ``DDPGLoss`` (objectives/ddpg.py): functional
+actor/critic params with target copies (updated by ``SoftUpdate``), ``_AcceptedKeys``, a TD0 value
+estimator that holds gamma, "td_error" written into the sampled batch, "priority_weight" honoured through
+``LossModule._reduce_loss`` (weighted mean sum(w l) / sum(w), as in every torchrl loss).
+
+- critic Z(s, a): logits over the support z = linspace(v_min, v_max, num_atoms) (default 51 on [-20, 200]:
+  the episode rewards are -20 and +200 and nothing else, so these bound the discounted return).
+- target: Phi(r_N + gamma^k (1 - terminated) z) with next probabilities from the target critic at
+  (s', mu'(s')), k = "steps_to_next_obs" (``categorical_projection``).
+- critic loss: per-sample cross-entropy -sum_j m_j log p_j(s, a) (the authors' BCE is a bug, SPEC §7);
+  td_error = that per-sample cross-entropy (D4PG's priority).
+- actor loss: -sum_j z_j p_j(s, mu(s)) with the critic's parameters detached (gradient reaches the actor only).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule, dispatch
+from tensordict.utils import NestedKey
+from torchrl.objectives.common import LossModule
+from torchrl.objectives.utils import ValueEstimators, _cache_values, dispatch_value_estimator
+
+from nav.losses.common import bootstrap_discount
+from nav.losses.projection import categorical_projection
+
+
+class D4PGLoss(LossModule):
+    """Distributional deterministic policy gradient loss (PDDRL).
+
+    Args:
+        actor_network: deterministic actor, "observation" -> "action".
+        value_network: categorical critic, ("observation", "action") -> "state_action_value" logits [.., K].
+        v_min, v_max, num_atoms: the support.
+        delay_actor / delay_value: keep target copies (D4PG uses both).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        state_action_value: NestedKey = "state_action_value"
+        action: NestedKey = "action"
+        priority: NestedKey = "td_error"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        priority_weight: NestedKey = "priority_weight"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    default_value_estimator = ValueEstimators.TD0
+    out_keys = ["loss_actor", "loss_value", "q_mean", "target_q_mean"]
+
+    actor_network: TensorDictModule
+    value_network: TensorDictModule
+    actor_network_params: TensorDictParams
+    value_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams
+    target_value_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        value_network: TensorDictModule,
+        *,
+        v_min: float = -20.0,
+        v_max: float = 200.0,
+        num_atoms: int = 51,
+        delay_actor: bool = True,
+        delay_value: bool = True,
+        reduction: str = "mean",
+        use_prioritized_weights: str | bool = "auto",
+    ) -> None:
+        super().__init__()
+        self.use_prioritized_weights = use_prioritized_weights
+        self.reduction = reduction
+        self.delay_actor = delay_actor
+        self.delay_value = delay_value
+        self.convert_to_functional(actor_network, "actor_network", create_target_params=delay_actor)
+        self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
+        device = next(iter(self.actor_network_params.values(True, True))).device
+        self.register_buffer("support", torch.linspace(v_min, v_max, num_atoms, device=device))
+        self.actor_in_keys = list(actor_network.in_keys)
+
+    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
+        """Only TD0 (it holds gamma and the "steps_to_next_obs" key; the distributional target is built here)."""
+        value_type, hp = self._prepare_value_estimator_kwargs(value_type, **hyperparams)
+        if value_type is None:
+            return self
+        dispatch_value_estimator(
+            self,
+            value_type,
+            supported=(ValueEstimators.TD0,),
+            tensor_keys={
+                "value": self.tensor_keys.state_action_value,
+                "reward": self.tensor_keys.reward,
+                "done": self.tensor_keys.done,
+                "terminated": self.tensor_keys.terminated,
+            },
+            value_network=None,
+            **hp,
+        )
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self):
+        keys = {
+            self.tensor_keys.action,
+            ("next", self.tensor_keys.reward),
+            ("next", self.tensor_keys.done),
+            ("next", self.tensor_keys.terminated),
+            *self.actor_in_keys,
+            *[("next", k) for k in self.actor_in_keys],
+            "steps_to_next_obs",
+        }
+        if self.use_prioritized_weights:
+            keys.add(self.tensor_keys.priority_weight)
+        return sorted(keys, key=str)
+
+    @property
+    @_cache_values
+    def _cached_detached_value_params(self):
+        return self.value_network_params.detach()
+
+    def _logits(self, td: TensorDictBase, actor_params, value_params, with_actor: bool) -> torch.Tensor:
+        if with_actor:
+            with actor_params.to_module(self.actor_network, preserve_module_state=False):
+                td = self.actor_network(td)
+        with value_params.to_module(self.value_network, preserve_module_state=False):
+            td = self.value_network(td)
+        return td.get(self.tensor_keys.state_action_value)
+
+    def target_distribution(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """Projected target m [B, K] (no gradient)."""
+        with torch.no_grad():
+            next_td = tensordict.get("next").select(*self.actor_in_keys, strict=False).copy()
+            next_logits = self._logits(
+                next_td, self.target_actor_network_params, self.target_value_network_params, True
+            )
+            reward, discount = bootstrap_discount(self, tensordict)
+            return categorical_projection(next_logits.softmax(-1), reward, discount, self.support)
+
+    def loss_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        weights = self._maybe_get_priority_weight(tensordict)
+        target = self.target_distribution(tensordict)
+        td = tensordict.select(*self.actor_in_keys, self.tensor_keys.action, strict=False).detach()
+        logits = self._logits(td, None, self.value_network_params, False)
+        log_p = logits.log_softmax(-1)
+        ce = -(target * log_p).sum(-1)  # [B] per-sample cross-entropy
+        td_error = ce.detach()
+        tensordict.set(self.tensor_keys.priority, td_error)
+        with torch.no_grad():
+            meta = {
+                "q_mean": (log_p.exp() * self.support).sum(-1).mean(),
+                "target_q_mean": (target * self.support).sum(-1).mean(),
+            }
+        return self._reduce_loss(ce, tensordict=tensordict, weights=weights), meta
+
+    def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        weights = self._maybe_get_priority_weight(tensordict)
+        td = tensordict.select(*self.actor_in_keys, strict=False).detach()
+        logits = self._logits(td, self.actor_network_params, self._cached_detached_value_params, True)
+        q = (logits.softmax(-1) * self.support).sum(-1)  # [B] expected return sum_j z_j p_j
+        return self._reduce_loss(-q, tensordict=tensordict, weights=weights), {}
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        loss_value, meta = self.loss_value(tensordict)
+        loss_actor, _ = self.loss_actor(tensordict)
+        return TensorDict({"loss_actor": loss_actor, "loss_value": loss_value, **meta}, batch_size=[])

@@ -1,0 +1,326 @@
+"""Correctness of the losses (SPEC §4): projection, bootstrap discount, gradient isolation, targets, PER weights."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.data import Bounded
+
+from nav.agents import make_agent
+from nav.losses import categorical_projection, quantile_huber_loss
+from nav.losses.common import bootstrap_discount
+
+# ---------------------------------------------------------------------------------------------- helpers
+VARIANTS = {
+    "ddpg": {},
+    "sac": {},
+    "pddrl": {},
+    "pdsrl": {},
+    "pdsrl-cosine": {"head": "cosine"},
+    "pdsrl-gaussian": {"variant": "gaussian"},
+    "pdsrl-meanmin": {"target_min": "mean"},
+}
+
+
+def load_cfg(algo: str, **overrides):
+    cfg = OmegaConf.create(
+        {"agent": OmegaConf.load(f"configs/agent/{algo}.yaml"), "optim": OmegaConf.load("configs/optim/default.yaml")}
+    )
+    for k, v in overrides.items():
+        OmegaConf.update(cfg, f"agent.{k}", v, force_add=True)
+    return cfg
+
+
+def build(variant: str, **overrides):
+    algo = variant.split("-")[0]
+    kw = {"hidden": [32, 32], **VARIANTS[variant], **overrides}
+    spec = Bounded(-torch.ones(3, 2), torch.ones(3, 2), (3, 2))  # batched spec, as a [3]-robot env gives
+    return make_agent(load_cfg(algo, **kw), spec)
+
+
+def random_batch(B=16, obs_dim=26, steps=None, terminated=None, weights=None):
+    td = TensorDict(
+        {
+            "observation": torch.randn(B, obs_dim),
+            "action": torch.rand(B, 2) * 2 - 1,
+            "next": {
+                "observation": torch.randn(B, obs_dim),
+                "reward": torch.randn(B, 1) * 5,
+                "terminated": torch.zeros(B, 1, dtype=torch.bool) if terminated is None else terminated,
+                "truncated": torch.zeros(B, 1, dtype=torch.bool),
+            },
+        },
+        [B],
+    )
+    td["next", "done"] = td["next", "terminated"] | td["next", "truncated"]
+    if steps is not None:
+        td["steps_to_next_obs"] = steps
+    if weights is not None:
+        td["priority_weight"] = weights
+    return td
+
+
+def param_groups(agent):
+    loss = agent.loss_module
+    critic = loss.value_network_params if agent.algo in ("ddpg", "pddrl") else loss.qvalue_network_params
+    groups = {
+        "actor": [p for p in loss.actor_network_params.values(True, True) if p.requires_grad],
+        "critic": [p for p in critic.values(True, True) if p.requires_grad],  # (the cosine head has a buffer)
+    }
+    if hasattr(loss, "log_alpha"):
+        groups["alpha"] = [loss.log_alpha]
+    return groups
+
+
+def target_params(agent):
+    loss = agent.loss_module
+    return {k: v.detach().clone() for k, v in loss.state_dict().items() if k.startswith("target_")}
+
+
+# ----------------------------------------------------------------------------------- categorical projection
+SUPPORT = torch.linspace(-20.0, 200.0, 51)
+
+
+def brute_force_projection(p, r, d, z):
+    B, K = p.shape
+    out = torch.zeros(B, K, dtype=torch.float64)
+    dz = (z[-1] - z[0]).item() / (K - 1)
+    for b in range(B):
+        for j in range(K):
+            tz = min(max(r[b, 0].item() + d[b, 0].item() * z[j].item(), z[0].item()), z[-1].item())
+            bj = (tz - z[0].item()) / dz
+            lo, hi = int(bj // 1), int(-(-bj // 1))
+            if lo == hi:
+                out[b, lo] += p[b, j].item()
+            else:
+                out[b, lo] += p[b, j].item() * (hi - bj)
+                out[b, hi] += p[b, j].item() * (bj - lo)
+    return out
+
+
+def test_projection_matches_brute_force_and_conserves_mass():
+    g = torch.Generator().manual_seed(0)
+    B = 64
+    p = torch.softmax(torch.randn(B, 51, generator=g) * 2, -1)
+    r = torch.empty(B, 1).uniform_(-60, 260, generator=g)  # includes rewards beyond both ends
+    d = torch.rand(B, 1, generator=g)
+    out = categorical_projection(p, r, d, SUPPORT)
+    assert out.shape == (B, 51)
+    torch.testing.assert_close(out.sum(-1), torch.ones(B), atol=1e-5, rtol=0)
+    assert (out >= 0).all()
+    torch.testing.assert_close(out.double(), brute_force_projection(p, r, d, SUPPORT), atol=1e-5, rtol=0)
+
+
+def test_projection_reward_beyond_vmax_lands_on_last_atom():
+    p = torch.softmax(torch.randn(4, 51), -1)
+    out = categorical_projection(p, torch.full((4, 1), 500.0), torch.full((4, 1), 0.99), SUPPORT)
+    torch.testing.assert_close(out[:, -1], torch.ones(4))
+    out = categorical_projection(p, torch.full((4, 1), -500.0), torch.full((4, 1), 0.99), SUPPORT)
+    torch.testing.assert_close(out[:, 0], torch.ones(4))
+
+
+def test_projection_discount_zero_puts_all_mass_on_reward():
+    p = torch.softmax(torch.randn(3, 51), -1)
+    r = torch.tensor([[10.0], [-3.3], [150.7]])
+    out = categorical_projection(p, r, torch.zeros(3, 1), SUPPORT)
+    # all mass on the two atoms around r, with mean exactly r
+    assert ((out > 1e-6).sum(-1) <= 2).all()
+    torch.testing.assert_close((out * SUPPORT).sum(-1), r.squeeze(-1), atol=1e-4, rtol=0)
+    out = categorical_projection(p, torch.tensor([[200.0], [-20.0], [0.0]]), torch.zeros(3, 1), SUPPORT)
+    assert out[0, -1].item() == pytest.approx(1.0, abs=1e-6) and out[1, 0].item() == pytest.approx(1.0, abs=1e-6)
+    assert out[2, 0] == 0
+
+
+def test_projection_exact_atom_target_keeps_all_mass_on_that_atom():
+    z = SUPPORT
+    dz = (z[1] - z[0]).item()
+    r0 = torch.tensor([[z[7].item()]])  # discount 0: the target is exactly atom 7
+    out = categorical_projection(torch.softmax(torch.randn(1, 51), -1), r0, torch.zeros(1, 1), z)
+    assert out[0, 7] == pytest.approx(1.0, abs=1e-6) and out.sum() == pytest.approx(1.0, abs=1e-6)
+    # discount 1, shift by two atoms: every atom j maps exactly onto j + 2 (the top ones clip onto the last)
+    p = torch.softmax(torch.randn(1, 51), -1)
+    out = categorical_projection(p, torch.tensor([[2 * dz]]), torch.ones(1, 1), z)
+    expected = torch.zeros(1, 51)
+    expected[0, 2:] = p[0, :-2]
+    expected[0, -1] += p[0, -2:].sum()
+    torch.testing.assert_close(out, expected, atol=1e-6, rtol=0)
+
+
+# ----------------------------------------------------------------------------------------- quantile Huber
+@pytest.mark.parametrize("kappa", [1.0, 0.3])
+def test_quantile_huber_matches_textbook_form(kappa):
+    """Dabney et al. 2018 eq. 10 written out literally vs the fused implementation (values and gradients)."""
+    torch.manual_seed(0)
+    pred = (torch.randn(2, 16, 11) * 3).requires_grad_()
+    target = torch.randn(1, 16, 7) * 3
+    taus = (2 * torch.arange(1, 12) - 1) / 22.0
+    u = target.unsqueeze(-2) - pred.unsqueeze(-1)
+    huber = torch.where(u.abs() <= kappa, 0.5 * u**2, kappa * (u.abs() - 0.5 * kappa))
+    ref = ((taus.view(-1, 1) - (u < 0).float()).abs() * huber / kappa).mean(-1).sum(-1)
+    got = quantile_huber_loss(pred, target, taus, kappa)
+    assert got.shape == (2, 16)
+    torch.testing.assert_close(got, ref)
+    torch.testing.assert_close(torch.autograd.grad(got.sum(), pred)[0], torch.autograd.grad(ref.sum(), pred)[0])
+
+
+def test_quantile_huber_loss_minimised_at_true_quantiles():
+    """Minimising the loss over a free quantile vector recovers the quantiles of the target sample.
+
+    With kappa = 1 the Huber zone biases the minimiser by at most ~kappa/2, so the target is spread over
+    [0, 100] and the tolerance is 0.6; a wrong tau weighting would be off by ~10.
+    """
+    torch.manual_seed(0)
+    target = torch.rand(1, 4000) * 100  # Uniform(0, 100): quantile tau = 100 tau
+    taus = (2 * torch.arange(1, 11) - 1) / 20.0
+    q = torch.zeros(1, 10, requires_grad=True)
+    opt = torch.optim.Adam([q], lr=1.0)
+    for i in range(900):
+        if i == 600:
+            opt.param_groups[0]["lr"] = 0.05
+        opt.zero_grad()
+        quantile_huber_loss(q, target, taus).sum().backward()
+        opt.step()
+    empirical = torch.quantile(target[0], taus)  # the sample's own quantiles (no sampling error)
+    torch.testing.assert_close(q.detach()[0], empirical, atol=0.6, rtol=0)
+
+
+# ----------------------------------------------------------------------------------------- bootstrap path
+def test_bootstrap_discount_reads_steps_and_terminated():
+    agent = build("pddrl", gamma=0.5)
+    td = random_batch(4, steps=torch.tensor([[1], [2], [3], [3]]), terminated=torch.tensor([[0], [0], [0], [1]]).bool())
+    r, d = bootstrap_discount(agent.loss_module, td)
+    torch.testing.assert_close(d, torch.tensor([[0.5], [0.25], [0.125], [0.0]]))
+    torch.testing.assert_close(r, td["next", "reward"])
+    # no steps_to_next_obs -> k = 1
+    del td["steps_to_next_obs"]
+    _, d = bootstrap_discount(agent.loss_module, td)
+    torch.testing.assert_close(d, torch.tensor([[0.5], [0.5], [0.5], [0.0]]))
+
+
+def critic_target(agent, td):
+    """The bootstrapped critic target each loss regresses onto (scalar or per-quantile)."""
+    loss = agent.loss_module
+    torch.manual_seed(123)  # same a' ~ pi(.|s') for stochastic actors
+    if agent.algo == "ddpg":
+        return loss.value_estimator.value_estimate(td.clone(), target_params=loss._cached_target_params)
+    if agent.algo == "sac":
+        return loss._compute_target_v2(td.clone())
+    if agent.algo == "pdsrl":
+        return loss.quantile_target(td.clone())
+    raise AssertionError
+
+
+@pytest.mark.parametrize("variant", ["ddpg", "sac", "pdsrl"])
+def test_target_uses_gamma_to_the_k_and_stops_at_termination(variant):
+    agent = build(variant, gamma=0.5)
+    B = 8
+    td = random_batch(B)
+    r = td["next", "reward"]
+    td1 = td.clone().set("steps_to_next_obs", torch.ones(B, 1, dtype=torch.long))
+    td3 = td.clone().set("steps_to_next_obs", torch.full((B, 1), 3))
+    y1 = critic_target(agent, td1).reshape(B, -1)
+    y3 = critic_target(agent, td3).reshape(B, -1)
+    torch.testing.assert_close(y3 - r, 0.25 * (y1 - r), atol=1e-5, rtol=1e-4)
+    assert (y1 - r).abs().max() > 1e-3  # the bootstrap term is not trivially zero
+    tdt = td3.clone()
+    tdt["next", "terminated"] = torch.ones(B, 1, dtype=torch.bool)
+    tdt["next", "done"] = tdt["next", "terminated"]
+    torch.testing.assert_close(critic_target(agent, tdt).reshape(B, -1), r.expand(B, y1.shape[-1]))
+    tdr = td3.clone()  # truncation bootstraps
+    tdr["next", "truncated"] = torch.ones(B, 1, dtype=torch.bool)
+    tdr["next", "done"] = tdr["next", "truncated"]
+    torch.testing.assert_close(critic_target(agent, tdr).reshape(B, -1), y3)
+
+
+def test_d4pg_target_is_projection_of_discounted_next_distribution():
+    agent = build("pddrl", gamma=0.5)
+    loss = agent.loss_module
+    td = random_batch(8, steps=torch.randint(1, 6, (8, 1)), terminated=torch.rand(8, 1) < 0.3)
+    m = loss.target_distribution(td)
+    with torch.no_grad():
+        nxt = td["next"].select("observation").copy()
+        with loss.target_actor_network_params.to_module(loss.actor_network):
+            nxt = loss.actor_network(nxt)
+        with loss.target_value_network_params.to_module(loss.value_network):
+            probs = loss.value_network(nxt)["state_action_value"].softmax(-1)
+    disc = 0.5 ** td["steps_to_next_obs"].float() * (~td["next", "terminated"]).float()
+    torch.testing.assert_close(m, categorical_projection(probs, td["next", "reward"], disc, loss.support))
+
+
+# ----------------------------------------------------------------------------------------- every loss
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_gradients_reach_only_their_own_parameters(variant):
+    torch.manual_seed(0)
+    agent = build(variant)
+    td = random_batch(16, steps=torch.randint(1, 6, (16, 1)))
+    out = agent.loss_module(td)
+    groups = param_groups(agent)
+    owner = {"loss_actor": "actor", "loss_value": "critic", "loss_qvalue": "critic", "loss_alpha": "alpha"}
+    loss_keys = [k for k in out.keys() if k.startswith("loss_")]
+    assert {owner[k] for k in loss_keys} == set(groups)
+    for key in loss_keys:
+        for name, params in groups.items():
+            grads = torch.autograd.grad(out[key], params, retain_graph=True, allow_unused=True)
+            norm = sum(0.0 if g is None else g.abs().sum().item() for g in grads)
+            if name == owner[key]:
+                assert norm > 0, f"{key} has no gradient on {name}"
+            else:
+                assert norm == 0, f"{key} leaks gradient into {name}"
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_targets_frozen_by_optimiser_and_moved_by_soft_update(variant):
+    torch.manual_seed(0)
+    agent = build(variant, tau=0.1)
+    loss = agent.loss_module
+    before = target_params(agent)
+    assert before, "no target parameters"
+    out = loss(random_batch(16, steps=torch.randint(1, 6, (16, 1))))
+    sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+    for opt in agent.optimizers.values():
+        opt.step()
+    after_opt = target_params(agent)
+    for k in before:
+        torch.testing.assert_close(after_opt[k], before[k], atol=0, rtol=0)
+    online = {k: v.detach().clone() for k, v in loss.state_dict().items()}
+    agent.target_updater.step()
+    after = target_params(agent)
+    moved = 0
+    for k in before:
+        src = k.replace("target_", "", 1)
+        torch.testing.assert_close(after[k], 0.9 * before[k] + 0.1 * online[src], atol=1e-6, rtol=1e-5)
+        moved += int(not torch.equal(after[k], before[k]))
+    assert moved > 0
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_priority_weight_changes_loss_and_td_error_is_per_sample(variant):
+    torch.manual_seed(0)
+    agent = build(variant)
+    B = 16
+    td = random_batch(B, steps=torch.randint(1, 6, (B, 1)))
+
+    def run(weights):
+        x = td.clone()
+        if weights is not None:
+            x["priority_weight"] = weights
+        torch.manual_seed(1)
+        if hasattr(agent.loss_module, "mean_std"):
+            agent.loss_module.mean_std.fill_(float("nan"))
+        out = agent.loss_module(x)
+        return out, x
+
+    out_none, x = run(None)
+    out_ones, _ = run(torch.ones(B))
+    w = torch.rand(B) ** 3
+    out_w, _ = run(w)
+    vkey = "loss_value" if "loss_value" in out_none.keys() else "loss_qvalue"
+    torch.testing.assert_close(out_ones[vkey], out_none[vkey])
+    assert not torch.allclose(out_w[vkey], out_none[vkey])
+    assert not torch.allclose(out_w["loss_actor"], out_none["loss_actor"])
+    td_error = x["td_error"]
+    assert td_error.shape == (B,)
+    assert torch.isfinite(td_error).all() and (td_error >= 0).all()
+    assert not td_error.requires_grad
