@@ -19,7 +19,7 @@ from torchrl.record.loggers import Logger
 # Columns of metrics.csv, in order. Every log step writes one row; missing values are left empty.
 METRIC_COLUMNS = (
     "frames", "updates", "episodes", "episode_reward_ma", "episode_success_ma", "episode_collision_ma",
-    "loss_actor", "loss_value", "loss_alpha", "alpha", "entropy", "q_mean", "q_std",
+    "loss_actor", "loss_value", "loss_alpha", "alpha", "entropy", "q_mean", "target_q_mean", "td_error_mean",
     "beta", "priority_mean", "buffer_size",
     "sps", "updates_per_s", "time_collect", "time_train", "time_total",
     "eval_frames", "eval_success", "eval_collision", "eval_timeout", "eval_return",

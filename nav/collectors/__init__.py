@@ -72,6 +72,9 @@ def make_collector(cfg: DictConfig, policy, total_frames: int, seed: int) -> Mul
         init_random_frames=int(c.init_random_frames),
         device="cpu",
         cat_results="stack",
+        # torchrl would leave this process max(1, threads - workers) torch threads (1 on 2 cores), but a sync
+        # collector's workers sleep while the learner trains: measured 22 -> ~35 PDSRL updates/s here
+        num_threads=torch.get_num_threads() if c.get("learner_threads") is None else int(c.learner_threads),
         # workers keep a private copy and see new weights only at update_policy_weights_(): never a
         # half-updated policy (SPEC §8), and runs are reproducible
         weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
