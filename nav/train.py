@@ -223,7 +223,11 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                 break
             except RuntimeError as e:
                 if "process failed" in str(e) or "worker" in str(e).lower():
-                    raise RuntimeError(f"a collector worker died; the run stops at {frames} frames: {e}") from e
+                    checkpoint("last.pt", with_replay=bool(cfg.checkpoint.save_replay))  # nothing is lost
+                    raise RuntimeError(
+                        f"a collector worker died; the run stops at {frames} frames with checkpoints/last.pt "
+                        f"saved (continue with resume={run_dir}): {e}"
+                    ) from e
                 raise
             t1 = time.perf_counter()
             t_collect += t1 - t0

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from omegaconf import OmegaConf
+from agent_cfg import load_cfg  # tests/agent_cfg.py
 from tensordict import TensorDict
 from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -32,13 +32,6 @@ def one_thread():
 SPEC = Bounded(-torch.ones(2), torch.ones(2), (2,))
 
 
-def load_cfg(algo: str, **overrides):
-    cfg = OmegaConf.create(
-        {"agent": OmegaConf.load(f"configs/agent/{algo}.yaml"), "optim": OmegaConf.load("configs/optim/default.yaml")}
-    )
-    for k, v in overrides.items():
-        OmegaConf.update(cfg, k if "." in k else f"agent.{k}", v, force_add=True)
-    return cfg
 
 
 class PointGoal:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from omegaconf import OmegaConf
+from agent_cfg import load_cfg  # tests/agent_cfg.py
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
@@ -24,13 +24,6 @@ VARIANTS = {
 }
 
 
-def load_cfg(algo: str, **overrides):
-    cfg = OmegaConf.create(
-        {"agent": OmegaConf.load(f"configs/agent/{algo}.yaml"), "optim": OmegaConf.load("configs/optim/default.yaml")}
-    )
-    for k, v in overrides.items():
-        OmegaConf.update(cfg, f"agent.{k}", v, force_add=True)
-    return cfg
 
 
 def build(variant: str, **overrides):

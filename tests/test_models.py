@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from omegaconf import OmegaConf
+from agent_cfg import load_cfg  # tests/agent_cfg.py
 from tensordict import TensorDict
 from torch import nn
 from torchrl.data import Bounded
@@ -13,15 +13,6 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from nav.agents import make_agent
 from nav.exploration import make_ou_module
 from nav.models import GaussianActorNet, make_quantile_critic, quantile_fractions
-
-
-def load_cfg(algo: str, **overrides):
-    cfg = OmegaConf.create(
-        {"agent": OmegaConf.load(f"configs/agent/{algo}.yaml"), "optim": OmegaConf.load("configs/optim/default.yaml")}
-    )
-    for k, v in overrides.items():
-        OmegaConf.update(cfg, f"agent.{k}", v, force_add=True)
-    return cfg
 
 
 def spec(batch=()):
