@@ -29,6 +29,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 from tqdm import tqdm
 
+from nav.agents import ALGOS
 from nav.checkpoint import (
     CheckpointError,
     atomic_save,
@@ -39,9 +40,6 @@ from nav.checkpoint import (
 )
 from nav.logging import MetricsCSV, make_logger
 from nav.replay import NStepWriter, anneal_beta, make_replay_buffer, validate_replay_cfg
-
-ALGOS = ("ddpg", "sac", "pddrl", "pdsrl")
-OUTCOMES = {1: "success", 2: "collision", 3: "timeout"}
 
 
 def resolve_device(name: str) -> torch.device:
