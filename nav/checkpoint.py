@@ -45,14 +45,17 @@ def atomic_save(obj, path: str | Path) -> Path:
     return path
 
 
-def resolve_checkpoint_path(path: str | Path) -> Path:
-    """A ``.pt`` file, or a run dir (prefers ``checkpoints/final.pt``, then ``checkpoints/last.pt``)."""
+def resolve_checkpoint_path(path: str | Path, prefer: tuple[str, ...] = ("final.pt", "last.pt")) -> Path:
+    """A ``.pt`` file, or a run dir: the first of ``checkpoints/<prefer...>`` that exists.
+
+    Evaluation prefers ``final.pt``; resuming asks for ``prefer=("last.pt",)``.
+    """
     p = Path(path).expanduser()
     if p.is_dir():
-        for name in ("final.pt", "last.pt"):
+        for name in prefer:
             if (p / "checkpoints" / name).is_file():
                 return p / "checkpoints" / name
-        raise CheckpointError(f"no checkpoints/final.pt or checkpoints/last.pt in run dir {p}")
+        raise CheckpointError(f"no {' or '.join('checkpoints/' + n for n in prefer)} in run dir {p}")
     if not p.is_file():
         raise CheckpointError(f"checkpoint {p} does not exist")
     return p

@@ -31,10 +31,12 @@ from tqdm import tqdm
 
 from nav.agents import ALGOS
 from nav.checkpoint import (
+    FORMAT,
     CheckpointError,
     atomic_save,
     check_compatible,
     load_checkpoint,
+    resolve_checkpoint_path,
     rng_state,
     set_rng_state,
 )
@@ -138,7 +140,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     validate_cfg(cfg)
     ckpt = None
     if cfg.resume:
-        ckpt = load_checkpoint(_last_checkpoint(cfg.resume))
+        ckpt = load_checkpoint(resolve_checkpoint_path(cfg.resume, prefer=("last.pt",)))
         check_compatible(ckpt, cfg)
         run_dir = Path(ckpt["path"]).parent.parent  # keep writing into the run being resumed
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -188,7 +190,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     def checkpoint(name: str, with_replay: bool) -> None:
         atomic_save(
             {
-                "format": 1, "agent": cfg.agent.name, "algo": cfg.agent.algo, "scenario": str(cfg.scenario.name),
+                "format": FORMAT, "agent": cfg.agent.name, "algo": cfg.agent.algo, "scenario": str(cfg.scenario.name),
                 "cfg": OmegaConf.to_container(cfg, resolve=True), "frames": frames, "updates": updates,
                 "state": {"loss": agent.loss_module.state_dict(),
                           "optim": {k: o.state_dict() for k, o in agent.optimizers.items()}},
@@ -284,7 +286,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     finally:
         pbar.close()
         collector.shutdown()
-        evaluator.wait() if evaluator.pending else None
+        if evaluator.pending:
+            evaluator.wait()
 
     checkpoint("last.pt", with_replay=bool(cfg.checkpoint.save_replay))
     checkpoint("final.pt", with_replay=False)
@@ -324,15 +327,6 @@ def _next_multiple(x: int, every: int) -> int:
 
 def _finite(v) -> bool:
     return isinstance(v, int | float) and math.isfinite(v)
-
-
-def _last_checkpoint(path) -> Path:
-    p = Path(str(path)).expanduser()
-    if p.is_dir():
-        p = p / "checkpoints" / "last.pt"
-    if not p.is_file():
-        raise CheckpointError(f"resume={path}: no checkpoint at {p}")
-    return p
 
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="train")
