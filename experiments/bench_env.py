@@ -12,9 +12,10 @@ scenario + robot + the per-obstacle distance sensors, gravity/contacts/constrain
     logic, no per-step call). It also amortises rollout's per-call, per-robot set-up over K steps, which a
     closed-loop env cannot (every control step needs the fresh observation).
 (b) **env** -- ``nav.envs.make_env("s2", N)`` driven the way a collector drives it: random actions in
-    [-1, 1]^2, ``env.step_and_maybe_reset`` (automatic partial resets with fresh goals). Robot-steps per second.
+    [-1, 1]^2 (a pre-drawn bank of 97, cycled), ``env.step_and_maybe_reset`` (automatic partial resets with
+    fresh goals). Robot-steps per second.
 
-Timing on a shared 2-core machine is noisy: both are timed in short chunks of ~1000 robot-steps,
+Timing on a shared 2-core machine is noisy: both are timed in short chunks of ~4000 robot-steps,
 interleaved, and the median chunk rate of each is reported. Prints a table, then (last line) one JSON object:
 ``{"bound_steps_per_s": <bound at N=32>, "bound_steps_per_s_by_n": {...}, "env_steps_per_s": {"1": ...},
 "ratio_by_n": {...}, "ratio_at_32": ...}`` where ratio = env / bound at the same N.
@@ -73,19 +74,23 @@ class EnvLoop:
 
     def __init__(self, env, seed: int = 0):
         self.env, self.n = env, env.num_envs
-        self.g = torch.Generator().manual_seed(seed)
+        g = torch.Generator().manual_seed(seed)
+        # a bank of random actions, cycled: the env is timed, not torch's random number generator
+        self.actions = [torch.rand(self.n, 2, generator=g) * 2 - 1 for _ in range(97)]
+        self.i = 0
         self.td = env.reset()
         self.chunk(10)  # warm-up
 
     def chunk(self, steps: int) -> float:
-        env, n, td = self.env, self.n, self.td
+        env, td, actions = self.env, self.td, self.actions
         t = time.perf_counter()
-        for _ in range(steps):
-            td["action"] = torch.rand(n, 2, generator=self.g) * 2 - 1
+        for i in range(self.i, self.i + steps):
+            td["action"] = actions[i % 97]
             _, td = env.step_and_maybe_reset(td)
+        self.i += steps
         dt = time.perf_counter() - t
         self.td = td
-        return steps * n / dt
+        return steps * self.n / dt
 
 
 def main(argv=None) -> dict:
@@ -96,7 +101,8 @@ def main(argv=None) -> dict:
     p.add_argument("--sizes", default="1,8,32,128")
     args = p.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",")]
-    chunk = 1000  # robot-steps per timed chunk (a few ms): short chunks dodge load spikes on a shared machine
+    chunk = 4000  # robot-steps per timed chunk (~10-30 ms): short enough to dodge load spikes, long enough that
+    # the cold caches after switching between bound and env cost little
     chunks = 10 if args.quick else 60
     rng = np.random.default_rng(0)
 

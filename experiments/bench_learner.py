@@ -5,9 +5,10 @@ Usage: python experiments/bench_learner.py [--quick] [--batch 256] [--devices cp
 For each device (CPU with 1 and 2 intra-op threads; CUDA when present) it times ``nav.agents.update`` for
 ddpg, sac, pddrl, pdsrl (paper-size nets, 3 x 256, synthetic n-step batches) and ``PlainSAC.update``, a
 self-contained SAC update written in plain torch below (same networks, twin critics, auto alpha, l2 critic
-loss, soft target update with fused ``torch._foreach_lerp_``) measured in the same run. Timings are the
-best of several interleaved repeats (robust to other processes sharing the CPU). The last line is one JSON
-object with every figure and ``sac_ours_over_plain`` ratios (target >= 0.95).
+loss, soft target update with fused ``torch._foreach_lerp_``; torch's default Adam, CleanRL-style) measured
+in the same run. Updates/s are the best of several interleaved rounds; ``sac_ours_over_plain`` is the median
+over rounds of ours / plain timed back to back (robust to the speed drifts of a shared machine). The last
+line is one JSON object with every figure (target: sac_ours_over_plain >= 0.95).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import argparse
 import copy
 import json
 import math
+import statistics
 import sys
 import time
 import warnings
@@ -140,18 +142,22 @@ def sync(device):
         torch.cuda.synchronize()
 
 
-def best_rate(fns: dict, n: int, repeats: int, device) -> dict:
-    """Interleave the candidates, `repeats` rounds of `n` calls each; best updates/s per candidate."""
-    best = dict.fromkeys(fns, 0.0)
+def best_rate(fns: dict, n: int, repeats: int, device) -> tuple[dict, list[dict]]:
+    """Interleave the candidates, `repeats` rounds of `n` calls each; best updates/s per candidate, and every
+    round's rates (adjacent timings: their ratios cancel the slow speed drifts of a shared machine)."""
+    best, rounds = dict.fromkeys(fns, 0.0), []
     for _ in range(repeats):
+        rates = {}
         for name, fn in fns.items():
             sync(device)
             t = time.perf_counter()
             for _ in range(n):
                 fn()
             sync(device)
-            best[name] = max(best[name], n / (time.perf_counter() - t))
-    return best
+            rates[name] = n / (time.perf_counter() - t)
+            best[name] = max(best[name], rates[name])
+        rounds.append(rates)
+    return best, rounds
 
 
 def bench_device(device: torch.device, B: int, n: int, repeats: int) -> dict:
@@ -167,8 +173,11 @@ def bench_device(device: torch.device, B: int, n: int, repeats: int) -> dict:
     for fn in fns.values():  # warm-up (allocator, lazy init, cuBLAS)
         for _ in range(5):
             fn()
-    rates = best_rate(fns, n, repeats, device)
-    return {k: round(v, 2) for k, v in rates.items()}
+    rates, rounds = best_rate(fns, n, repeats, device)
+    out = {k: round(v, 2) for k, v in rates.items()}
+    # the ratio of record: median over rounds of ours / plain timed back to back
+    out["sac_ours_over_plain"] = round(statistics.median(r["sac"] / r["sac_plain"] for r in rounds), 3)
+    return out
 
 
 def main():
@@ -178,7 +187,7 @@ def main():
     ap.add_argument("--devices", default="cpu1,cpu2,cuda", help="comma list of cpu1, cpu2, cuda")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
-    n, repeats = (10, 2) if args.quick else (40, 4)
+    n, repeats = (10, 3) if args.quick else (20, 12)
     results = {"batch": args.batch, "torch": torch.__version__}
     for dev in args.devices.split(","):
         if dev.startswith("cpu"):
@@ -193,7 +202,6 @@ def main():
             key = "cuda"
         else:
             raise SystemExit(f"unknown device {dev!r}")
-        r["sac_ours_over_plain"] = round(r["sac"] / r["sac_plain"], 3)
         results[key] = r
         print(key, r, flush=True)
     print(json.dumps(results))

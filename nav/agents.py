@@ -177,6 +177,9 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
             lr=lrs[name],
             eps=float(_get(o, "eps", 1e-8)),
             weight_decay=float(_get(o, "weight_decay", 0.0)) if name != "alpha" else 0.0,
+            # multi-tensor Adam: same maths, one C++ call per op instead of a Python loop over the ~20 parameter
+            # tensors (torch picks it by default only on CUDA); +5-10 % updates/s on CPU (bench_learner)
+            foreach=bool(_get(o, "foreach", True)),
         )
     grad_clip = o.get("grad_clip", None)
     return Agent(

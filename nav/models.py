@@ -149,6 +149,15 @@ def make_deterministic_actor(obs_dim: int, act_dim: int, hidden, device=None) ->
     )
 
 
+def _tanh_bounds(action_spec: Bounded) -> dict:
+    """TanhNormal's low/high: plain floats when the box is [-1, 1] (our env's), which spares TanhNormal's
+    per-construction tensor checks (two per SAC update); the spec's tensors otherwise."""
+    low, high = action_spec.space.low, action_spec.space.high
+    if bool((low == -1.0).all()) and bool((high == 1.0).all()):
+        return {"low": -1.0, "high": 1.0}
+    return {"low": low, "high": high}
+
+
 def make_gaussian_actor(
     obs_dim: int, action_spec: Bounded, hidden, log_std_min=-5.0, log_std_max=2.0, device=None
 ) -> tuple[ProbabilisticActor, TensorDictModule]:
@@ -160,7 +169,7 @@ def make_gaussian_actor(
         in_keys=["loc", "scale"],
         spec=action_spec,
         distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        distribution_kwargs=_tanh_bounds(action_spec),
         default_interaction_type="random",
         return_log_prob=False,
     )

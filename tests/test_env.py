@@ -250,6 +250,70 @@ def test_auto_reset_in_rollout():
         assert not torch.equal(r["target"][i, t + 1], r["target"][i, t])
 
 
+def _drive(env, fast: bool, steps: int, extra: bool):
+    """Random-action rollout through NavEnv's fast step_and_maybe_reset or TorchRL's generic one."""
+    from torchrl.envs import EnvBase
+
+    n = env.num_envs
+    td, g, out = env.reset(), torch.Generator().manual_seed(1), []
+    for _ in range(steps):
+        td["action"] = torch.rand(n, 2, generator=g) * 2 - 1
+        td["action"][:, 0] = td["action"][:, 0].abs()  # mostly forward: collisions and goals, not only time-outs
+        if extra:  # an entry the env does not know (e.g. a policy output): carried over like step_mdp does
+            td["policy_out"] = torch.randn(n, 3, generator=g)
+        step = env._step_and_maybe_reset if fast else lambda t: EnvBase._step_and_maybe_reset(env, t)
+        stepped, td = step(td)
+        out.append((stepped.clone(), td.clone()))
+    return out
+
+
+@pytest.mark.parametrize("knobs", [{}, {"range_noise_std": 0.05, "beam_dropout": 0.1, "action_delay": 2,
+                                        "velocity_scale": 0.8}])
+@pytest.mark.parametrize("max_steps", [9, 60])  # 9: every robot times out at once (a full reset), often
+def test_fast_step_and_maybe_reset_equals_generic(knobs, max_steps):
+    """The fast path (one numpy pass, cached start reading) is TorchRL's generic step + step_mdp + partial reset,
+    key for key and value for value, over goals, collisions and time-outs, with the knobs' random draws."""
+    ends, partial = 0, 0
+    for extra in (False, True):
+        fast = _drive(make_env("s2", 8, seed=3, max_steps=max_steps, **knobs), True, 150, extra)
+        slow = _drive(make_env("s2", 8, seed=3, max_steps=max_steps, **knobs), False, 150, extra)
+        for (s1, r1), (s2, r2) in zip(fast, slow, strict=True):
+            assert set(s1.keys(True, True)) == set(s2.keys(True, True))
+            assert set(r1.keys(True, True)) == set(r2.keys(True, True))
+            assert (s1 == s2).all() and (r1 == r2).all()
+        ends += sum(int(s["next", "done"].sum()) for s, _ in fast)
+        partial += sum(0 < int(s["next", "done"].sum()) < 8 for s, _ in fast)
+    assert ends >= 10 and partial >= 2  # the comparison covered many resets, partial ones included
+
+
+def test_reset_reading_at_start_is_mujocos():
+    """Resets at the start pose use a reading computed once; it equals a fresh MuJoCo evaluation there."""
+    env = make_env("s2", num_envs=3, seed=0)
+    td = env.reset()
+    start = np.tile(np.asarray(env.scenario.start_pose, dtype=np.float64), (3, 1))
+    for backend in ("loop", "rollout"):
+        raw, _ = env.sim.sensor(start, backend=backend)
+        expect = np.clip(raw, env.range_min, env.range_max).astype(np.float32)
+        assert np.array_equal(td["lidar"].numpy(), expect)
+        assert np.array_equal(td["observation"][:, :24].numpy(), expect)
+
+
+def test_rays_without_hit_read_range_max(tmp_path):
+    """A beam that hits nothing (MuJoCo: -1) reads range_max and is no collision: here four short walls leave the
+    arena's corners open, so the diagonal beams escape."""
+    xml = tmp_path / "open.xml"
+    walls = "".join(f'<geom name="w{i}" type="box" pos="{x} {y} 0.2" size="{hx} {hy} 0.2"/>' for i, (x, y, hx, hy)
+                    in enumerate([(0, 1.1, 0.5, 0.05), (0, -1.1, 0.5, 0.05), (1.1, 0, 0.05, 0.5), (-1.1, 0, 0.05, 0.5)]))
+    xml.write_text(f'<mujoco><include file="{MJCF_DIR / "robot.xml"}"/><worldbody>{walls}</worldbody></mujoco>')
+    (tmp_path / "open.yaml").write_text("start_pose: [0, 0, 0]\ntargets: [[0.3, 0.3]]\ngoal_region: [-0.4, 0.4, -0.4, 0.4]\n")
+    env = make_env(str(xml), num_envs=2, seed=0)
+    assert env.sim.sensor(np.zeros((1, 3)))[0][0, 3] == np.inf  # beam 3 (45 deg) really hits nothing
+    for td in (env.reset(), env.step(act(env, 0.0, 0.0))["next"]):
+        assert td["lidar"][0, 0].item() == pytest.approx(1.05, abs=1e-4)  # beam 0 hits the wall face at x = 1.05
+        assert td["lidar"][0, 3].item() == env.range_max
+    assert not td["done"].any()
+
+
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_check_env_specs(scenario):
     check_env_specs(make_env(scenario, num_envs=1, seed=0))

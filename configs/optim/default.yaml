@@ -8,3 +8,4 @@ utd_ratio: 1.0             # gradient updates per collected environment step
 eps: 1.0e-8                # Adam epsilon
 weight_decay: 0.0          # Adam L2 weight decay (actor and critic)
 grad_clip: null            # max global grad norm per optimiser (null = no clipping)
+foreach: true              # multi-tensor Adam (same maths, less Python per step; torch's default only on CUDA)

@@ -64,6 +64,8 @@ class NavEnv(EnvBase):
             {k: Categorical(2, (n, 1), dtype=torch.bool, device=dev) for k in _DONE_KEYS}, shape=(n,), device=dev
         )
         self._cpu = self.device is None or self.device.type == "cpu"
+        # root entries the fast step_and_maybe_reset writes itself (and "next", which never carries over)
+        self._root_keys = frozenset(("observation", "lidar", "pose", "target", "outcome", *_DONE_KEYS, "next"))
         self._np_device = self.device if self._cpu else torch.device("cpu")
 
     # ------------------------------------------------------------------ helpers
@@ -81,6 +83,39 @@ class NavEnv(EnvBase):
     # ------------------------------------------------------------------ EnvBase API
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         return self._to_td(self.sim.step(self._np(tensordict.get("action"))))
+
+    def _step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """Fast path of ``EnvBase.step_and_maybe_reset``: step, ``step_mdp`` and the partial reset of the done
+        robots in one numpy pass (``NavSim.step_and_reset``: one MuJoCo call, resets at the start pose from a
+        cached reading), with the two output TensorDicts built once from numpy.
+
+        Same result, key for key and value for value, as the generic path (tests/test_env.py); TorchRL's generic
+        code costs ~0.4 ms per call, more than MuJoCo's ~0.17 ms for 32 robots. Inputs the fast path does not
+        cover (partial ``_step`` masks, preset ``"next"`` entries, a non-CPU env, a lazy/stacked TensorDict)
+        take the generic path. (Collectors over a ``TransformedEnv`` call ``_step``/``_reset`` directly.)
+        """
+        if not self._cpu or type(tensordict) is not TensorDict or tensordict.batch_size != self.batch_size:
+            return super()._step_and_maybe_reset(tensordict)
+        keys = tensordict.keys()
+        if "next" in keys or "_step" in keys:
+            return super()._step_and_maybe_reset(tensordict)
+        nxt, root = self.sim.step_and_reset(tensordict._get_str("action", None).detach().numpy())
+        bs, dev = self.batch_size, self._np_device
+        t_next = {k: torch.from_numpy(v) for k, v in nxt.items()}
+        tensordict._set_str("next", TensorDict._new_unsafe(t_next, batch_size=bs, device=dev, nested=False), validated=True,
+                            inplace=False, non_blocking=False)
+        # step_mdp shares the next step's tensors; so do we, for every entry no reset replaced
+        t_root = {k: t_next[k] if v is nxt.get(k) else torch.from_numpy(v) for k, v in root.items()}
+        # as step_mdp(exclude_action=False, keep_other=True): the action and the caller's other entries carry over;
+        # as the generic partial reset (TensorDict.where(..., pad=0)), they are zeroed for the robots that reset
+        mask = t_next["done"] if 0 < self.sim.num_reset < self.num_envs else None
+        for k in keys:
+            if k not in self._root_keys:
+                v = tensordict._get_str(k, None)
+                if mask is not None:
+                    v = v.masked_fill(mask.view(-1, *(1,) * (v.ndim - 1)), 0)
+                t_root[k] = v
+        return tensordict, TensorDict._new_unsafe(t_root, batch_size=bs, device=dev, nested=False)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = start = target = None

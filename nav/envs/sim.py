@@ -144,6 +144,7 @@ class Sensor:
         li, di = self.lidar_idx, self.dist_idx
         self._lidar_sl = slice(int(li[0]), int(li[0]) + len(li)) if (np.diff(li) == 1).all() else li
         self._dist_sl = (slice(int(di[0]), int(di[0]) + len(di)) if len(di) and (np.diff(di) == 1).all() else di)
+        self.n_dist = len(di)
 
     def sensordata(self, pose: np.ndarray, backend: str | None = None) -> np.ndarray:
         """pose [M, 3] -> raw sensordata [M, nsensordata] at exactly those poses."""
@@ -180,6 +181,12 @@ class NavSim:
 
     State: pose [N, 3], target [N, 2], steps [N], the action-delay queue; ``last`` holds the latest
     observation arrays (observation, lidar, pose, target, outcome) so partial resets leave other robots intact.
+
+    Hot path (``step``, ``step_and_reset``; measured in experiments/bench_env.py): one MuJoCo call per control
+    step for the whole batch, then ~40 fused numpy ufuncs on [N]-sized arrays (no per-robot Python). Resets at
+    the scenario start pose need no MuJoCo call at all: the arena is static, so the raw sensor reading at that
+    pose is a pure function of the pose and is computed once (``_start_reading``); the realism noise is still
+    drawn fresh per episode.
     """
 
     def __init__(
@@ -219,13 +226,28 @@ class NavSim:
         self.beam_angles = BEAM_ANGLES.copy()
         self.sensor = Sensor(self.scenario, nthread=nthread)
 
+        # action a in [-1, 1]^2 -> (v dt, w dt / 2) in one affine map: the two quantities the exact unicycle
+        # step needs (unicycle_step), with the velocity scale folded in (it is linear)
+        (v0, v1), (w0, w1) = self.v_range, self.w_range
+        k = self.velocity_scale
+        self._act_scale = np.array([(v1 - v0) * 0.5 * DT * k, (w1 - w0) * 0.5 * 0.5 * DT * k])
+        self._act_offset = np.array([(v0 + v1) * 0.5 * DT * k, (w0 + w1) * 0.5 * 0.5 * DT * k])
+        self._cmd_lo = np.minimum(self._act_offset - self._act_scale, self._act_offset + self._act_scale)
+        self._cmd_hi = np.maximum(self._act_offset - self._act_scale, self._act_offset + self._act_scale)
+        self._noisy = self.range_noise_std > 0 or self.beam_dropout > 0
+        self._start_pose = np.asarray(self.scenario.start_pose, dtype=np.float64).copy()
+        self._start_pose[2] = wrap_angle(self._start_pose[2])
+        self._start_raw: tuple[np.ndarray, np.ndarray] | None = None
+        self._start_lidar_obs: np.ndarray | None = None
+
         n = self.num_envs
-        self.pose = np.tile(np.asarray(self.scenario.start_pose, dtype=np.float64), (n, 1))
+        self.pose = np.tile(self._start_pose, (n, 1))
         self.start = self.pose.copy()
         self.target = np.tile(self.scenario.targets[0], (n, 1)).astype(np.float64)
         self.steps = np.zeros(n, dtype=np.int64)
-        self.queue = np.zeros((n, self.action_delay, 2))  # pending physical (v, w) commands, oldest first
+        self.queue = np.zeros((n, self.action_delay, 2))  # pending (v dt, w dt / 2) commands, oldest first
         self.last: dict[str, np.ndarray] = {}
+        self.num_reset = 0  # robots the last step_and_reset started anew
         self.set_seed(seed)
 
     # ------------------------------------------------------------------ seeding / goals
@@ -235,49 +257,85 @@ class NavSim:
         goal_ss, noise_ss = ss.spawn(2)
         self.goal_rng = np.random.default_rng(goal_ss)
         self.noise_rng = np.random.default_rng(noise_ss)
+        self._goal_pool = np.empty((0, 2))
+
+    def _pool_goals(self, k: int) -> np.ndarray:
+        """The next ``k`` obstacle-clear candidates of the seeded uniform stream over the goal region.
+
+        Rejection sampling done in bulk: uniform candidates are drawn 1024 at a time and the ones within
+        GOAL_CLEARANCE of an obstacle dropped; the survivors, taken in order, are i.i.d. uniform over the free
+        region -- the same distribution as drawing one at a time, at a fraction of the numpy calls per reset.
+        """
+        xmin, xmax, ymin, ymax = self.scenario.goal_region
+        tries = 0
+        while len(self._goal_pool) < k:
+            cand = self.goal_rng.uniform((xmin, ymin), (xmax, ymax), size=(1024, 2))
+            self._goal_pool = np.concatenate(
+                [self._goal_pool, cand[self.scenario.distance_to_obstacles(cand) >= GOAL_CLEARANCE]])
+            tries += 1
+            if tries > 200:
+                raise RuntimeError(f"could not sample free training goals in scenario {self.scenario.name!r}: "
+                                   f"goal_region {self.scenario.goal_region} has (almost) no free space")
+        out, self._goal_pool = self._goal_pool[:k], self._goal_pool[k:]
+        return out
 
     def sample_goals(self, start_xy: np.ndarray) -> np.ndarray:
         """Uniform training goals in the goal region, rejecting points within 0.3 m of an obstacle or wall and
         within ``goal_radius`` of the start (SPEC §2); vectorised rejection sampling, one start per row."""
-        m = len(start_xy)
-        out = np.empty((m, 2))
-        todo = np.arange(m)
-        xmin, xmax, ymin, ymax = self.scenario.goal_region
+        start_xy = np.asarray(start_xy, dtype=np.float64).reshape(-1, 2)
+        out = np.empty((len(start_xy), 2))
+        todo = np.arange(len(start_xy))
         for _ in range(1000):
             if len(todo) == 0:
                 return out
-            k = len(todo)
-            cand = self.goal_rng.uniform((xmin, ymin), (xmax, ymax), size=(k, 4, 2))
-            ok = (self.scenario.distance_to_obstacles(cand) >= GOAL_CLEARANCE) & (
-                np.linalg.norm(cand - start_xy[todo, None, :], axis=-1) >= self.goal_radius)
-            has = ok.any(axis=1)
-            first = ok.argmax(axis=1)
-            out[todo[has]] = cand[has, first[has]]
-            todo = todo[~has]
-        raise RuntimeError(f"could not sample free training goals in scenario {self.scenario.name!r}: "
-                           f"goal_region {self.scenario.goal_region} has (almost) no free space")
+            cand = self._pool_goals(len(todo))
+            ok = np.hypot(cand[:, 0] - start_xy[todo, 0], cand[:, 1] - start_xy[todo, 1]) >= self.goal_radius
+            out[todo[ok]] = cand[ok]
+            todo = todo[~ok]
+        raise RuntimeError(f"could not sample training goals in scenario {self.scenario.name!r} farther than "
+                           f"goal_radius={self.goal_radius} from the start")
 
     # ------------------------------------------------------------------ observation
-    def _observe(self, pose: np.ndarray, target: np.ndarray):
-        raw, dist = self.sensor(pose)
+    def _start_reading(self) -> tuple[np.ndarray, np.ndarray]:
+        """Raw (ranges [24] with no hit = +inf, body distance) at the scenario start pose, computed once."""
+        if self._start_raw is None:
+            r, d = self.sensor(self._start_pose[None], backend="loop")
+            self._start_raw = (r[0], d[0])
+        return self._start_raw
+
+    def _start_lidar(self) -> np.ndarray:
+        """The noise-free clipped lidar observation [24] (float32) at the scenario start pose, computed once."""
+        if self._start_lidar_obs is None:
+            r = self._start_reading()[0]
+            self._start_lidar_obs = np.minimum(np.maximum(r, self.range_min), self.range_max).astype(np.float32)
+        return self._start_lidar_obs
+
+    def _sense(self, pose: np.ndarray, at_start: bool) -> tuple[np.ndarray, np.ndarray]:
+        if at_start:
+            r, d = self._start_reading()
+            m = len(pose)
+            return np.broadcast_to(r, (m, NUM_BEAMS)), np.full(m, d)
+        return self.sensor(pose)
+
+    def _observe(self, pose: np.ndarray, target: np.ndarray, raw: np.ndarray, dist: np.ndarray):
+        """(obs [M, 26] float32, lidar [M, 24], distance to target [M], collision [M]) from the raw reading."""
         obs = np.empty((len(pose), NUM_BEAMS + 2), dtype=np.float32)
-        if self.range_noise_std > 0 or self.beam_dropout > 0:
-            r = np.minimum(raw, self.range_max)
-            if self.range_noise_std > 0:
-                r = r + self.noise_rng.normal(0.0, self.range_noise_std, r.shape)
-            if self.beam_dropout > 0:
-                r[self.noise_rng.random(r.shape) < self.beam_dropout] = self.range_max
-        else:
-            r = raw
+        r = self._noise(raw) if self._noisy else raw
         # clip to [range_min, range_max] (no hit = inf -> range_max); ufuncs: np.clip's wrapper costs ~10 us
         np.minimum(np.maximum(r, self.range_min), self.range_max, out=obs[:, :NUM_BEAMS], casting="same_kind")
+        dist_t = self._target_features(pose, target, obs)
+        collision = (raw.min(axis=1) < self.collision_range) | (dist <= 0.0)
+        return obs, obs[:, :NUM_BEAMS].copy(), dist_t, collision
+
+    @staticmethod
+    def _target_features(pose: np.ndarray, target: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Write distance and heading error to the target (SPEC §2) into obs[:, 24:26]; return the distance."""
         dx = target[:, 0] - pose[:, 0]
         dy = target[:, 1] - pose[:, 1]
         dist_t = np.hypot(dx, dy)
         obs[:, NUM_BEAMS] = dist_t
         obs[:, NUM_BEAMS + 1] = wrap_angle(np.arctan2(dy, dx) - pose[:, 2])
-        collision = (raw.min(axis=1) < self.collision_range) | (dist <= 0.0)
-        return obs, obs[:, :NUM_BEAMS].copy(), dist_t, collision
+        return dist_t
 
     # ------------------------------------------------------------------ reset / step
     def reset(self, mask=None, start_pose=None, target=None) -> dict[str, np.ndarray]:
@@ -287,39 +345,55 @@ class NavSim:
         n = self.num_envs
         idx = np.arange(n) if mask is None or not self.last else np.flatnonzero(np.asarray(mask, bool).reshape(n))
         if len(idx):
-            if start_pose is None:
-                start = np.tile(np.asarray(self.scenario.start_pose, dtype=np.float64), (len(idx), 1))
-            else:
-                start = np.asarray(start_pose, dtype=np.float64).reshape(n, 3)[idx]
-            start[:, 2] = wrap_angle(start[:, 2])
+            start = tgt = None
             if start_pose is not None:
+                start = np.asarray(start_pose, dtype=np.float64).reshape(n, 3)[idx]
+                start[:, 2] = wrap_angle(start[:, 2])
                 self._check_points(start[:, :2], 0.0, "start_pose")
-            if target is None:
-                tgt = self.sample_goals(start[:, :2])
-            else:
+            if target is not None:
                 tgt = np.asarray(target, dtype=np.float64).reshape(n, 2)[idx]
                 self._check_points(tgt, 0.0, "target")
-            self.pose[idx] = start
-            self.start[idx] = start
-            self.target[idx] = tgt
-            self.steps[idx] = 0
-            self.queue[idx] = 0.0
-            self._target32 = self.target.astype(np.float32)
-            obs, lidar, _, _ = self._observe(start, tgt)
-            if not self.last:
-                self.last = {"observation": obs, "lidar": lidar, "pose": start.astype(np.float32),
-                             "target": tgt.astype(np.float32), "outcome": np.zeros((n, 1), np.int64)}
-            else:
-                self.last = {k: v.copy() for k, v in self.last.items()}
-                self.last["observation"][idx] = obs
-                self.last["lidar"][idx] = lidar
-                self.last["pose"][idx] = start
-                self.last["target"][idx] = tgt
-                self.last["outcome"][idx] = RUNNING
+            self._reset_rows(idx, start, tgt)
         out = dict(self.last)
         z = np.zeros((n, 1), dtype=bool)
         out["terminated"], out["truncated"], out["done"] = z, z.copy(), z.copy()
         return out
+
+    def _reset_rows(self, idx: np.ndarray, start: np.ndarray | None = None, tgt: np.ndarray | None = None) -> None:
+        """Start new episodes for robots ``idx`` at ``start`` [M, 3] (None: the scenario start pose) towards
+        ``tgt`` [M, 2] (None: fresh training goals); ``self.last`` gets new arrays with those rows replaced."""
+        n, m = self.num_envs, len(idx)
+        at_start = start is None
+        if at_start:
+            start = self._start_pose  # broadcast over the rows below
+        if tgt is None:
+            tgt = self.sample_goals(np.broadcast_to(start[:2], (m, 2)) if at_start else start[:, :2])
+        self.pose[idx] = start
+        self.start[idx] = start
+        self.target[idx] = tgt
+        self.steps[idx] = 0
+        if self.action_delay:
+            self.queue[idx] = 0.0
+        self._target32 = self.target.astype(np.float32)
+        pose = np.broadcast_to(start, (m, 3)) if at_start else start
+        if at_start and not self._noisy:  # the clipped lidar at the start pose is a constant: no MuJoCo, no clip
+            obs = np.empty((m, NUM_BEAMS + 2), dtype=np.float32)
+            obs[:, :NUM_BEAMS] = self._start_lidar()
+            self._target_features(pose, tgt, obs)
+        else:
+            obs = self._observe(pose, tgt, *self._sense(pose, at_start))[0]
+        last = self.last
+        if not last or m == n:
+            self.last = {"observation": obs, "lidar": obs[:, :NUM_BEAMS].copy(), "pose": pose.astype(np.float32),
+                         "target": self._target32, "outcome": np.zeros((n, 1), np.int64)}
+            return
+        new = {"observation": last["observation"].copy(), "lidar": last["lidar"].copy(), "pose": last["pose"].copy(),
+               "target": self._target32, "outcome": last["outcome"].copy()}
+        new["observation"][idx] = obs
+        new["lidar"][idx] = obs[:, :NUM_BEAMS]
+        new["pose"][idx] = pose
+        new["outcome"][idx] = RUNNING
+        self.last = new
 
     def _check_points(self, xy: np.ndarray, clearance: float, what: str) -> None:
         d = self.scenario.distance_to_obstacles(xy)
@@ -338,36 +412,98 @@ class NavSim:
         return v, w
 
     def step(self, action: np.ndarray) -> dict[str, np.ndarray]:
-        """Advance every robot by one control period with ``action`` [N, 2] in [-1, 1]."""
-        v, w = self.scale_action(action)
+        """Advance every robot by one control period with ``action`` [N, 2] in [-1, 1].
+
+        Written as ~45 whole-batch numpy ufuncs (every one costs ~1 us at N = 32, about a fifth of the
+        MuJoCo call per step): no per-robot Python, no np.clip wrapper, no temporaries that an in-place op can avoid.
+        """
+        n = self.num_envs
+        # a in [-1, 1]^2 -> (v dt, w dt / 2) with the velocity scale folded in; clipping the affine image to
+        # the image of [-1, 1] is exactly clipping a first
+        cmd = np.asarray(action).reshape(n, 2) * self._act_scale
+        cmd += self._act_offset
+        np.minimum(np.maximum(cmd, self._cmd_lo, out=cmd), self._cmd_hi, out=cmd)
         if self.action_delay:
             applied = self.queue[:, 0].copy()
             self.queue[:, :-1] = self.queue[:, 1:]
-            self.queue[:, -1, 0] = v
-            self.queue[:, -1, 1] = w
-            v, w = applied[:, 0], applied[:, 1]
-        if self.velocity_scale != 1.0:
-            v, w = v * self.velocity_scale, w * self.velocity_scale
-        self.pose = unicycle_step(self.pose, v, w)
-        self.steps += 1
-        obs, lidar, dist_t, collision = self._observe(self.pose, self.target)
-        goal = dist_t < self.goal_radius
-        goal &= ~collision
+            self.queue[:, -1] = cmd
+            cmd = applied
+        # exact unicycle step (unicycle_step, inlined on the pre-scaled command)
+        vdt, h = cmd[:, 0], cmd[:, 1]
+        hs = np.where(h == 0.0, 1e-300, h)  # sin(1e-300) / 1e-300 == 1.0 exactly: the straight-line limit
+        chord = np.sin(hs)
+        chord /= hs
+        chord *= vdt
+        pose = self.pose
+        mid = pose[:, 2] + h
+        pose[:, 0] += chord * np.cos(mid)
+        pose[:, 1] += chord * np.sin(mid)
+        mid += h
+        pose[:, 2] = np.arctan2(np.sin(mid), np.cos(mid))  # wrap_angle
+        steps = self.steps
+        steps += 1
+
+        # one MuJoCo call for the whole batch: raw sensordata at the new poses
+        sd = self.sensor.sensordata(pose)
+        raw = sd[:, self.sensor._lidar_sl]
+        rowmin = raw.min(axis=1)
+        if rowmin.min() < 0.0:  # rangefinder: -1 = no hit (open arenas) -> range_max (above every threshold)
+            raw = np.where(raw < 0.0, self.range_max, raw)
+            rowmin = raw.min(axis=1)
+        obs = np.empty((n, NUM_BEAMS + 2), dtype=np.float32)
+        lidar = obs[:, :NUM_BEAMS]
+        r = self._noise(raw) if self._noisy else raw
+        np.minimum(np.maximum(r, self.range_min), self.range_max, out=lidar, casting="same_kind")
+        dist_t = self._target_features(pose, self.target, obs)
+        collision = rowmin < self.collision_range
+        if self.sensor.n_dist:
+            collision |= sd[:, self.sensor._dist_sl].min(axis=1) <= 0.0
+        # on booleans a > b is a & ~b: a goal reached while colliding is a collision, a time-out needs no end
+        goal = np.greater(dist_t < self.goal_radius, collision)
         terminated = collision | goal
-        truncated = self.steps >= self.max_steps
-        truncated &= ~terminated
-        outcome = np.zeros((self.num_envs, 1), dtype=np.int64)
-        outcome[truncated, 0] = TIMEOUT
-        outcome[goal, 0] = GOAL
-        outcome[collision, 0] = COLLISION
-        reward = np.zeros((self.num_envs, 1), dtype=np.float32)
-        reward[goal, 0] = 200.0
-        reward[collision, 0] = -20.0
-        pose32 = self.pose.astype(np.float32)
-        self.last = {"observation": obs, "lidar": lidar, "pose": pose32, "target": self._target32, "outcome": outcome}
-        return {"observation": obs, "lidar": lidar, "pose": pose32, "target": self._target32.copy(),
-                "outcome": outcome, "reward": reward, "terminated": terminated[:, None],
-                "truncated": truncated[:, None], "done": (terminated | truncated)[:, None]}
+        truncated = np.greater(steps >= self.max_steps, terminated)
+        outcome = np.where(collision, COLLISION, np.where(goal, GOAL, truncated * TIMEOUT))[:, None]
+        out = {"observation": obs, "lidar": lidar.copy(), "pose": pose.astype(np.float32),
+               "target": self._target32.copy(), "outcome": outcome, "reward": _REWARD[outcome],
+               "terminated": terminated[:, None], "truncated": truncated[:, None],
+               "done": (terminated | truncated)[:, None]}
+        # the observation the next step starts from shares these arrays (a reset replaces them, never writes them)
+        self.last = {k: out[k] for k in _OBS_KEYS}
+        return out
+
+    def _noise(self, raw: np.ndarray) -> np.ndarray:
+        """Realism knobs on the raw ranges [M, 24] (no hit already = range_max or inf): range noise, dropout."""
+        r = np.minimum(raw, self.range_max)
+        if self.range_noise_std > 0:
+            r += self.noise_rng.normal(0.0, self.range_noise_std, r.shape)
+        if self.beam_dropout > 0:
+            r[self.noise_rng.random(r.shape) < self.beam_dropout] = self.range_max
+        return r
+
+    def step_and_reset(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """``step`` followed by a reset of every robot that is done (fresh training goal at the start pose).
+
+        Returns (next, root): ``next`` is exactly what ``step`` returns (terminal observations included);
+        ``root`` is the observation every robot starts its next step from -- the same arrays where nothing
+        ended, the reset ones where something did -- with all done flags and outcomes cleared. Equal, value for
+        value and draw for draw, to ``step`` then ``reset(mask=done)`` (tested).
+        """
+        nxt = self.step(action)
+        idx = nxt["done"][:, 0].nonzero()[0]
+        self.num_reset = len(idx)
+        if self.num_reset:
+            self._reset_rows(idx)
+        root = dict(self.last)  # where nothing was reset: the very arrays of ``nxt``
+        n = self.num_envs
+        root["outcome"] = np.zeros((n, 1), np.int64)
+        z = np.zeros((n, 1), dtype=bool)
+        root["terminated"], root["truncated"], root["done"] = z, z.copy(), z.copy()
+        return nxt, root
+
+
+_OBS_KEYS = ("observation", "lidar", "pose", "target", "outcome")
+_REWARD = np.zeros(4, np.float32)  # reward by outcome code (SPEC §2): +200 goal, -20 collision, else 0
+_REWARD[GOAL], _REWARD[COLLISION] = 200.0, -20.0
 
 
 __all__ = ["NavSim", "Sensor", "build_model", "unicycle_step", "wrap_angle", "BEAM_ANGLES", "DT", "RANGE_MIN",
