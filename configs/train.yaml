@@ -22,6 +22,9 @@ env:                      # realism knobs of the simulated robot (SPEC §1, off 
   beam_dropout: 0.0       # probability a beam returns max range
   action_delay: 0         # control steps between command and actuation
   velocity_scale: 1.0     # the authors scale actions by 0.8 on the real robot
+  after_goal: stay        # next episode after a goal: stay (new goal from where the robot stands, as in the TurtleBot3
+                          # DRL envs) | start (back to the start pose). Collisions/time-outs always restart at the start
+                          # pose; evaluation trials always start there. stay: S1 eval 0 % -> 100 % (README)
 
 eval:                     # the paper's fifth agent: deterministic policy on the 4 fixed targets, never writes to replay
   every_frames: 5000      # evaluate every this many collected frames (0 disables periodic evaluation)

@@ -98,6 +98,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
                 loss_function=str(_get(a, "loss_function", "l2")),
                 delay_actor=bool(_get(a, "delay_actor", True)),
                 delay_value=True,
+                preact_l2=float(_get(a, "preact_l2", 0.0)),
             )
         else:
             num_atoms = int(_get(a, "num_atoms", 51))
@@ -109,6 +110,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
                 v_max=float(_get(a, "v_max", 200.0)),
                 num_atoms=num_atoms,
                 delay_actor=bool(_get(a, "delay_actor", True)),
+                preact_l2=float(_get(a, "preact_l2", 0.0)),
             )
         groups = {"actor": loss.actor_network_params, "critic": loss.value_network_params}
     else:

@@ -62,6 +62,10 @@ class DeterministicActorNet(nn.Module):
         super().__init__()
         self.net = mlp(obs_dim, act_dim, hidden, device)
 
+    def preactivation(self, obs: torch.Tensor) -> torch.Tensor:
+        """The MLP output before tanh (for a saturation penalty in the loss)."""
+        return self.net(obs)
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(obs))
 

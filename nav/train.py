@@ -74,6 +74,8 @@ def validate_cfg(cfg: DictConfig) -> None:
         if not ok:
             raise ValueError(f"{key}={OmegaConf.select(cfg, key)} is out of range")
     validate_replay_cfg(cfg.replay)
+    if cfg.env.get("after_goal", "start") not in ("start", "stay"):
+        raise ValueError(f"env.after_goal={cfg.env.after_goal!r} is not one of start, stay")
     if cfg.logger.backend not in ("csv", "tensorboard", "rerun", "none"):
         raise ValueError(f"logger.backend={cfg.logger.backend!r} is not one of csv, tensorboard, rerun, none")
 

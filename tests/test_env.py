@@ -268,7 +268,7 @@ def _drive(env, fast: bool, steps: int, extra: bool):
 
 
 @pytest.mark.parametrize("knobs", [{}, {"range_noise_std": 0.05, "beam_dropout": 0.1, "action_delay": 2,
-                                        "velocity_scale": 0.8}])
+                                        "velocity_scale": 0.8, "after_goal": "stay"}])
 @pytest.mark.parametrize("max_steps", [9, 60])  # 9: every robot times out at once (a full reset), often
 def test_fast_step_and_maybe_reset_equals_generic(knobs, max_steps):
     """The fast path (one numpy pass, cached start reading) is TorchRL's generic step + step_mdp + partial reset,
@@ -284,6 +284,32 @@ def test_fast_step_and_maybe_reset_equals_generic(knobs, max_steps):
         ends += sum(int(s["next", "done"].sum()) for s, _ in fast)
         partial += sum(0 < int(s["next", "done"].sum()) < 8 for s, _ in fast)
     assert ends >= 10 and partial >= 2  # the comparison covered many resets, partial ones included
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_after_goal_stay(fast):
+    """after_goal="stay": a goal starts the next episode where the robot stands, towards a fresh goal; a collision
+    still goes back to the start pose (both through the fast and the generic step_and_maybe_reset)."""
+    from torchrl.envs import EnvBase
+
+    env = make_env("s1", num_envs=2, seed=0, after_goal="stay")
+    td = env.reset(TensorDict({"start_pose": torch.tensor([[0.0, 0.0, 0.0], [1.6, 0.0, 0.0]]),
+                               "target": torch.tensor([[0.3, 0.0], [-1.0, 0.0]])}, [2]))
+    step = env._step_and_maybe_reset if fast else lambda t: EnvBase._step_and_maybe_reset(env, t)
+    ends = {}  # robot -> (its last step, the observation it starts from next)
+    for _ in range(20):
+        td["action"] = torch.tensor([action_for(env, 0.15, 0.0)] * 2, dtype=torch.float32)
+        stepped, td = step(td)
+        for i in torch.nonzero(stepped["next", "done"][:, 0]).flatten().tolist():
+            ends.setdefault(i, (stepped[i].clone(), td[i].clone()))
+    (s0, r0), (s1, r1) = ends[0], ends[1]
+    assert s0["next", "outcome"].item() == 1 and s1["next", "outcome"].item() == 2  # goal; the wall
+    assert r0["pose"].tolist() == pytest.approx(s0["next", "pose"].tolist())  # robot 0 stays at its goal
+    assert not torch.equal(r0["target"], s0["next", "target"])  # with a new goal
+    assert r0["observation"][24].item() == pytest.approx(float(torch.dist(r0["pose"][:2], r0["target"])), abs=1e-5)
+    assert r1["pose"].tolist() == pytest.approx([0.0, 0.0, 0.0])  # the collision: back to the start pose
+    with pytest.raises(ValueError, match="after_goal"):
+        make_env("s1", after_goal="somewhere")
 
 
 def test_reset_reading_at_start_is_mujocos():

@@ -317,3 +317,31 @@ def test_priority_weight_changes_loss_and_td_error_is_per_sample(variant):
     assert td_error.shape == (B,)
     assert torch.isfinite(td_error).all() and (td_error >= 0).all()
     assert not td_error.requires_grad
+
+
+@pytest.mark.parametrize("variant", ["ddpg", "pddrl"])
+def test_preact_penalty_is_weighted_l2_of_pre_tanh_output(variant):
+    """preact_l2 adds exactly c * weighted-mean ||x||^2 of the actor's pre-tanh output to loss_actor, nothing else,
+    and its gradient pulls a saturated pre-activation back (the tanh gradient alone has vanished there)."""
+    torch.manual_seed(0)
+    c = 0.01
+    agent, plain = build(variant, preact_l2=c), build(variant, preact_l2=0.0)
+    plain.loss_module.load_state_dict(agent.loss_module.state_dict())
+    w = torch.rand(16) + 0.5
+    td = random_batch(16, steps=torch.randint(1, 6, (16, 1)), weights=w)
+    with_pen, without = agent.loss_module(td.clone()), plain.loss_module(td.clone())
+    loss = agent.loss_module
+    with loss.actor_network_params.to_module(loss.actor_network):
+        pre = loss.actor_network.module.preactivation(td["observation"])
+    expect = c * (pre.pow(2).sum(-1) * w).sum() / w.sum()
+    assert torch.allclose(with_pen["loss_actor"] - without["loss_actor"], expect, rtol=1e-4, atol=1e-6)
+    assert torch.equal(with_pen["loss_value"], without["loss_value"])
+    # a saturated actor (huge last-layer bias): -Q has ~no gradient on that bias, the penalty has a large one
+    bias_grad = {}
+    for name, lm in (("penalty", loss), ("plain", plain.loss_module)):
+        b = [p for k, p in lm.actor_network_params.items(True, True) if k[-1] == "bias"][-1]
+        with torch.no_grad():
+            b.fill_(20.0)
+        (g,) = torch.autograd.grad(lm(td.clone())["loss_actor"], b)
+        bias_grad[name] = g.abs().max().item()
+    assert bias_grad["plain"] < 1e-6 < 0.1 < bias_grad["penalty"]

@@ -107,7 +107,9 @@ def test_unknown_agent_is_named():
     assert "nope" in out.stderr and "agent" in out.stderr
 
 
-def test_bad_value_is_named(tmp_path):
-    out = run_cli("replay.size=-1", f"hydra.run.dir={tmp_path}", "logger=none")
+@pytest.mark.parametrize(("override", "names"), [("replay.size=-1", ("replay.size", "-1")),
+                                                 ("env.after_goal=elsewhere", ("env.after_goal", "elsewhere"))])
+def test_bad_value_is_named(tmp_path, override, names):
+    out = run_cli(override, f"hydra.run.dir={tmp_path}", "logger=none")
     assert out.returncode != 0
-    assert "replay.size" in out.stderr and "-1" in out.stderr
+    assert all(n in out.stderr for n in names)

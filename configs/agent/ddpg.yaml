@@ -7,6 +7,7 @@ gamma: 0.99                # discount (authors' code)
 n_steps: 1                 # n-step return length used by the replay's NStepTransform
 tau: 0.001                 # soft target update rate, applied after every update (authors' code)
 delay_actor: true          # bootstrap with a target actor (standard DDPG); false = online actor (torchrl default)
+preact_l2: 0.0             # L2 on the actor's pre-tanh output (pddrl: 1e-3); 1e-3 did not stop DDPG-P saturating on S1
 loss_function: l2          # critic regression loss: l2 | smooth_l1 | l1
 ou_theta: 0.15             # OU mean reversion (SPEC §4)
 ou_sigma: 0.3              # OU noise scale (SPEC §4)

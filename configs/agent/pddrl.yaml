@@ -7,6 +7,7 @@ gamma: 0.99                # discount (authors' code)
 n_steps: 5                 # N of the N-step return (SPEC §4); the bootstrap uses gamma^k, k = steps_to_next_obs
 tau: 0.001                 # soft target update rate, applied after every update (authors' code)
 delay_actor: true          # bootstrap with a target actor (D4PG)
+preact_l2: 1.0e-3          # L2 on the actor's pre-tanh output: without it tanh saturates (S1: a = (1, 1), circles, 0 %)
 num_atoms: 51              # atoms of the categorical return distribution (SPEC §4)
 v_min: -20.0               # lowest atom: the collision reward (returns lie in [-20, 200])
 v_max: 200.0               # highest atom: the goal reward

@@ -33,6 +33,7 @@ def env_knobs(cfg: DictConfig) -> dict:
         beam_dropout=float(e.beam_dropout),
         action_delay=int(e.action_delay),
         velocity_scale=float(e.velocity_scale),
+        after_goal=str(e.get("after_goal", "start")),
     )
 
 

@@ -90,7 +90,7 @@ class NavEnv(EnvBase):
         cached reading), with the two output TensorDicts built once from numpy.
 
         Same result, key for key and value for value, as the generic path (tests/test_env.py); TorchRL's generic
-        code costs ~0.4 ms per call, more than MuJoCo's ~0.17 ms for 32 robots. Inputs the fast path does not
+        code costs ~0.3 ms per call at 32 robots, more than MuJoCo's ~0.2 ms, this one ~25 us. Inputs it does not
         cover (partial ``_step`` masks, preset ``"next"`` entries, a non-CPU env, a lazy/stacked TensorDict)
         take the generic path. (Collectors over a ``TransformedEnv`` call ``_step``/``_reset`` directly.)
         """
@@ -142,7 +142,9 @@ def make_env(scenario: str | Scenario = "s1", num_envs: int = 1, device="cpu", s
 
     ``scenario``: a name in ``nav.scenarios.SCENARIOS``, a path to a user's MJCF (with ``<stem>.yaml`` beside
     it), or a ``Scenario``. knobs: max_steps=500, v_range=(-0.12, 0.15), w_range=(-1.0, 1.0), goal_radius=0.25,
-    collision_range=0.12, range_noise_std=0.0, beam_dropout=0.0, action_delay=0, velocity_scale=1.0 (SPEC §1-§2)
+    collision_range=0.12, range_noise_std=0.0, beam_dropout=0.0, action_delay=0, velocity_scale=1.0 (SPEC §1-§2),
+    after_goal="start" (automatic resets after a goal: "start" = back to the start pose, "stay" = a new goal
+    from where the robot stands)
     and ``nthread=1`` (MuJoCo threads for the batch sensor evaluation).
     """
     env = NavEnv(scenario, num_envs=num_envs, device=device, seed=seed, **knobs)

@@ -13,8 +13,9 @@ Design (measured on this machine, see experiments/bench_env.py):
   C++ call (one ``mj_step`` per robot with qvel = 0 and gravity/contacts/constraints disabled, so the pose
   does not move and the sensor values are those of the written pose -- tested against ``mj_forward``); for
   batches of <= 4 robots a loop of ``mj_kinematics`` + ``mj_sensorPos`` is used instead (cheaper per call,
-  same values, tested). Measured at 32 robots: ~5 us of MuJoCo per robot-step, ~85 us of numpy per batch
-  step, ~190 us of TorchRL ``step_and_maybe_reset`` overhead per batch step. Sensors: the 24
+  same values, tested). Measured at 32 robots, per batch step of ``NavEnv.step_and_maybe_reset``: ~200 us of
+  MuJoCo (~6 us per robot-step; ~5.5 in a rollout with no Python between steps), ~45 us of numpy here, ~25 us
+  of TensorDict plumbing. Sensors: the 24
   ``rangefinder`` beams (they never see the geoms of their own body, so the robot is invisible to its lidar)
   and one ``distance`` (``mjSENS_GEOMDIST``) sensor per wall/obstacle geom, added here through ``MjSpec``, that
   gives the signed robot-obstacle distance (<= 0: touching/penetrating), so any user arena works unchanged.
@@ -27,6 +28,9 @@ Realism knobs (SPEC §1, all off by default, all drawn from the sim's own seeded
 independently reads range_max with this probability), ``action_delay`` (the command applied at step t is the
 one issued at step t - k; (v, w) = (0, 0) before the first k commands of an episode), ``velocity_scale``
 (applied (v, w) are multiplied by it, e.g. 0.8 as the authors did on the real robot).
+Episode knob: ``after_goal`` ("start": an automatic reset after a goal puts the robot back at the start pose;
+"stay": it keeps its pose and gets a fresh goal, as in the TurtleBot3 DRL environments the paper builds on).
+Explicit resets (``start_pose`` given) and full resets always use the given / the scenario's start pose.
 """
 
 from __future__ import annotations
@@ -204,6 +208,7 @@ class NavSim:
         beam_dropout: float = 0.0,
         action_delay: int = 0,
         velocity_scale: float = 1.0,
+        after_goal: str = "start",
         nthread: int = 1,
     ):
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
@@ -222,6 +227,9 @@ class NavSim:
         self.beam_dropout = float(beam_dropout)
         self.action_delay = int(action_delay)
         self.velocity_scale = float(velocity_scale)
+        if after_goal not in ("start", "stay"):
+            raise ValueError(f"after_goal must be 'start' or 'stay', got {after_goal!r}")
+        self.after_goal = after_goal
         self.range_min, self.range_max = RANGE_MIN, RANGE_MAX
         self.beam_angles = BEAM_ANGLES.copy()
         self.sensor = Sensor(self.scenario, nthread=nthread)
@@ -353,16 +361,28 @@ class NavSim:
             if target is not None:
                 tgt = np.asarray(target, dtype=np.float64).reshape(n, 2)[idx]
                 self._check_points(tgt, 0.0, "target")
-            self._reset_rows(idx, start, tgt)
+            self._reset_rows(idx, start, tgt, auto=mask is not None and start is None)
         out = dict(self.last)
         z = np.zeros((n, 1), dtype=bool)
         out["terminated"], out["truncated"], out["done"] = z, z.copy(), z.copy()
         return out
 
-    def _reset_rows(self, idx: np.ndarray, start: np.ndarray | None = None, tgt: np.ndarray | None = None) -> None:
+    def _reset_rows(self, idx: np.ndarray, start: np.ndarray | None = None, tgt: np.ndarray | None = None,
+                    auto: bool = False) -> None:
         """Start new episodes for robots ``idx`` at ``start`` [M, 3] (None: the scenario start pose) towards
-        ``tgt`` [M, 2] (None: fresh training goals); ``self.last`` gets new arrays with those rows replaced."""
+        ``tgt`` [M, 2] (None: fresh training goals); ``self.last`` gets new arrays with those rows replaced.
+
+        ``auto``: an automatic reset of robots whose episode just ended; with ``after_goal="stay"`` a robot that
+        reached its goal starts the next episode where it stands (a fresh goal, the same pose), as in the
+        TurtleBot3 DRL environments the paper builds on, so that training sees starts all over the arena and
+        not only the scenario's one; collisions and time-outs go back to the start pose.
+        """
         n, m = self.num_envs, len(idx)
+        if auto and self.after_goal == "stay" and start is None and self.last:
+            stay = self.last["outcome"][idx, 0] == GOAL
+            if stay.any():
+                start = np.tile(self._start_pose, (m, 1))
+                start[stay] = self.pose[idx[stay]]
         at_start = start is None
         if at_start:
             start = self._start_pose  # broadcast over the rows below
@@ -492,7 +512,7 @@ class NavSim:
         idx = nxt["done"][:, 0].nonzero()[0]
         self.num_reset = len(idx)
         if self.num_reset:
-            self._reset_rows(idx)
+            self._reset_rows(idx, auto=True)
         root = dict(self.last)  # where nothing was reset: the very arrays of ``nxt``
         n = self.num_envs
         root["outcome"] = np.zeros((n, 1), np.int64)

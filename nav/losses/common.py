@@ -26,3 +26,19 @@ def bootstrap_discount(loss, tensordict: TensorDictBase) -> tuple[torch.Tensor, 
         terminated = tensordict.get(("next", loss.tensor_keys.done))
     not_term = (~terminated.reshape(reward.shape).bool()).to(reward.dtype)
     return reward, gamma * not_term
+
+
+def preact_penalty(loss, tensordict: TensorDictBase, weights) -> torch.Tensor:
+    """``loss.preact_l2 * ||x||^2`` of a deterministic actor's pre-tanh output x, reduced like the actor loss.
+
+    Why: the actor maximises Q(s, tanh(x)); wherever the critic's dQ/da is still positive at the box edge, x
+    grows without bound, tanh saturates and its gradient vanishes, so the actor can no longer move even when
+    the critic later prefers another action. Measured on S1 (PDDRL-P, paper budget): without it the policy ended
+    at a = (1, 1) for every input (full speed, full turn: circles; 0 % success) while its critic rated driving
+    straight at the goal 3x higher; with preact_l2 = 1e-3 it reached 100 %. The actor module must expose
+    ``preactivation(obs)`` (``nav.models.DeterministicActorNet``).
+    """
+    td = tensordict.select(*loss.actor_in_keys, strict=False).detach()
+    with loss.actor_network_params.to_module(loss.actor_network, preserve_module_state=False):
+        pre = loss.actor_network.module.preactivation(*(td.get(k) for k in loss.actor_in_keys))
+    return loss._reduce_loss(loss.preact_l2 * pre.pow(2).sum(-1), tensordict=tensordict, weights=weights)

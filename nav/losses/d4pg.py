@@ -25,7 +25,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, _cache_values, dispatch_value_estimator
 
-from nav.losses.common import bootstrap_discount
+from nav.losses.common import bootstrap_discount, preact_penalty
 from nav.losses.projection import categorical_projection
 
 
@@ -73,8 +73,10 @@ class D4PGLoss(LossModule):
         delay_value: bool = True,
         reduction: str = "mean",
         use_prioritized_weights: str | bool = "auto",
+        preact_l2: float = 0.0,
     ) -> None:
         super().__init__()
+        self.preact_l2 = float(preact_l2)
         self.use_prioritized_weights = use_prioritized_weights
         self.reduction = reduction
         self.delay_actor = delay_actor
@@ -166,7 +168,10 @@ class D4PGLoss(LossModule):
         td = tensordict.select(*self.actor_in_keys, strict=False).detach()
         logits = self._logits(td, self.actor_network_params, self._cached_detached_value_params, True)
         q = (logits.softmax(-1) * self.support).sum(-1)  # [B] expected return sum_j z_j p_j
-        return self._reduce_loss(-q, tensordict=tensordict, weights=weights), {}
+        loss = self._reduce_loss(-q, tensordict=tensordict, weights=weights)
+        if self.preact_l2 > 0:  # keeps tanh out of saturation (nav.losses.common.preact_penalty)
+            loss = loss + preact_penalty(self, tensordict, weights)
+        return loss, {}
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
