@@ -40,6 +40,7 @@ from nav.checkpoint import (
     rng_state,
     set_rng_state,
 )
+from nav.envs.sim import AFTER_GOAL
 from nav.logging import MetricsCSV, make_logger
 from nav.replay import NStepWriter, anneal_beta, make_replay_buffer, validate_replay_cfg
 
@@ -74,8 +75,8 @@ def validate_cfg(cfg: DictConfig) -> None:
         if not ok:
             raise ValueError(f"{key}={OmegaConf.select(cfg, key)} is out of range")
     validate_replay_cfg(cfg.replay)
-    if cfg.env.get("after_goal", "start") not in ("start", "stay"):
-        raise ValueError(f"env.after_goal={cfg.env.after_goal!r} is not one of start, stay")
+    if cfg.env.get("after_goal", "start") not in AFTER_GOAL:
+        raise ValueError(f"env.after_goal={cfg.env.after_goal!r} is not one of {', '.join(AFTER_GOAL)}")
     if cfg.logger.backend not in ("csv", "tensorboard", "rerun", "none"):
         raise ValueError(f"logger.backend={cfg.logger.backend!r} is not one of csv, tensorboard, rerun, none")
 

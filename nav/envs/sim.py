@@ -57,6 +57,8 @@ ROBOT_RADIUS = 0.105  # chassis radius (m), mjcf/robot.xml
 
 # outcome codes (contract)
 RUNNING, GOAL, COLLISION, TIMEOUT = 0, 1, 2, 3
+# what an automatic reset after a goal does: back to the start pose, or a new goal from where the robot stands
+AFTER_GOAL = ("start", "stay")
 
 
 def wrap_angle(a):
@@ -71,15 +73,22 @@ def unicycle_step(pose: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float = DT
     heading yaw + h -- the same as x += v/w (sin(yaw + w dt) - sin yaw), y -= v/w (cos(yaw + w dt) - cos yaw)
     (sin(a + 2h) - sin a = 2 sin h cos(a + h)), and a straight line when w = 0 (sin(h)/h = 1, no branch).
     """
-    h = w * (0.5 * dt)
-    sinc = np.divide(np.sin(h), h, out=np.ones_like(h), where=h != 0.0)  # sin(h)/h, 1 at h = 0
-    chord = v * dt * sinc
-    mid = pose[:, 2] + h
-    out = np.empty_like(pose)
-    out[:, 0] = pose[:, 0] + chord * np.cos(mid)
-    out[:, 1] = pose[:, 1] + chord * np.sin(mid)
-    out[:, 2] = wrap_angle(mid + h)
+    out = np.array(pose, dtype=np.float64)
+    _unicycle_advance(out, np.asarray(v, dtype=np.float64) * dt, np.asarray(w, dtype=np.float64) * (0.5 * dt))
     return out
+
+
+def _unicycle_advance(pose: np.ndarray, vdt: np.ndarray, h: np.ndarray) -> None:
+    """``unicycle_step`` in place, on the pre-scaled command (v dt, h = w dt / 2): the env's hot path."""
+    hs = np.where(h == 0.0, 1e-300, h)  # sin(1e-300) / 1e-300 == 1.0 exactly: the straight-line limit
+    chord = np.sin(hs)
+    chord /= hs
+    chord *= vdt
+    mid = pose[:, 2] + h
+    pose[:, 0] += chord * np.cos(mid)
+    pose[:, 1] += chord * np.sin(mid)
+    mid += h
+    pose[:, 2] = wrap_angle(mid)
 
 
 def build_model(scenario: Scenario) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray]:
@@ -148,7 +157,6 @@ class Sensor:
         li, di = self.lidar_idx, self.dist_idx
         self._lidar_sl = slice(int(li[0]), int(li[0]) + len(li)) if (np.diff(li) == 1).all() else li
         self._dist_sl = (slice(int(di[0]), int(di[0]) + len(di)) if len(di) and (np.diff(di) == 1).all() else di)
-        self.n_dist = len(di)
 
     def sensordata(self, pose: np.ndarray, backend: str | None = None) -> np.ndarray:
         """pose [M, 3] -> raw sensordata [M, nsensordata] at exactly those poses."""
@@ -227,8 +235,8 @@ class NavSim:
         self.beam_dropout = float(beam_dropout)
         self.action_delay = int(action_delay)
         self.velocity_scale = float(velocity_scale)
-        if after_goal not in ("start", "stay"):
-            raise ValueError(f"after_goal must be 'start' or 'stay', got {after_goal!r}")
+        if after_goal not in AFTER_GOAL:
+            raise ValueError(f"after_goal must be one of {AFTER_GOAL}, got {after_goal!r}")
         self.after_goal = after_goal
         self.range_min, self.range_max = RANGE_MIN, RANGE_MAX
         self.beam_angles = BEAM_ANGLES.copy()
@@ -245,7 +253,7 @@ class NavSim:
         self._noisy = self.range_noise_std > 0 or self.beam_dropout > 0
         self._start_pose = np.asarray(self.scenario.start_pose, dtype=np.float64).copy()
         self._start_pose[2] = wrap_angle(self._start_pose[2])
-        self._start_raw: tuple[np.ndarray, np.ndarray] | None = None
+        self._start_raw: np.ndarray | None = None
         self._start_lidar_obs: np.ndarray | None = None
 
         n = self.num_envs
@@ -304,36 +312,27 @@ class NavSim:
                            f"goal_radius={self.goal_radius} from the start")
 
     # ------------------------------------------------------------------ observation
-    def _start_reading(self) -> tuple[np.ndarray, np.ndarray]:
-        """Raw (ranges [24] with no hit = +inf, body distance) at the scenario start pose, computed once."""
+    def _start_reading(self) -> np.ndarray:
+        """Raw ranges [24] (no hit = +inf) at the scenario start pose, computed once."""
         if self._start_raw is None:
-            r, d = self.sensor(self._start_pose[None], backend="loop")
-            self._start_raw = (r[0], d[0])
+            self._start_raw = self.sensor(self._start_pose[None], backend="loop")[0][0]
         return self._start_raw
 
     def _start_lidar(self) -> np.ndarray:
         """The noise-free clipped lidar observation [24] (float32) at the scenario start pose, computed once."""
         if self._start_lidar_obs is None:
-            r = self._start_reading()[0]
+            r = self._start_reading()
             self._start_lidar_obs = np.minimum(np.maximum(r, self.range_min), self.range_max).astype(np.float32)
         return self._start_lidar_obs
 
-    def _sense(self, pose: np.ndarray, at_start: bool) -> tuple[np.ndarray, np.ndarray]:
-        if at_start:
-            r, d = self._start_reading()
-            m = len(pose)
-            return np.broadcast_to(r, (m, NUM_BEAMS)), np.full(m, d)
-        return self.sensor(pose)
-
-    def _observe(self, pose: np.ndarray, target: np.ndarray, raw: np.ndarray, dist: np.ndarray):
-        """(obs [M, 26] float32, lidar [M, 24], distance to target [M], collision [M]) from the raw reading."""
+    def _observation(self, pose: np.ndarray, target: np.ndarray, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(obs [M, 26] float32, distance to target [M]) from raw ranges [M, 24] (no hit = range_max or inf):
+        realism noise, clip to [range_min, range_max], distance and heading to the target (SPEC §2)."""
         obs = np.empty((len(pose), NUM_BEAMS + 2), dtype=np.float32)
         r = self._noise(raw) if self._noisy else raw
-        # clip to [range_min, range_max] (no hit = inf -> range_max); ufuncs: np.clip's wrapper costs ~10 us
+        # ufuncs, not np.clip: its wrapper costs ~10 us
         np.minimum(np.maximum(r, self.range_min), self.range_max, out=obs[:, :NUM_BEAMS], casting="same_kind")
-        dist_t = self._target_features(pose, target, obs)
-        collision = (raw.min(axis=1) < self.collision_range) | (dist <= 0.0)
-        return obs, obs[:, :NUM_BEAMS].copy(), dist_t, collision
+        return obs, self._target_features(pose, target, obs)
 
     @staticmethod
     def _target_features(pose: np.ndarray, target: np.ndarray, obs: np.ndarray) -> np.ndarray:
@@ -362,10 +361,7 @@ class NavSim:
                 tgt = np.asarray(target, dtype=np.float64).reshape(n, 2)[idx]
                 self._check_points(tgt, 0.0, "target")
             self._reset_rows(idx, start, tgt, auto=mask is not None and start is None)
-        out = dict(self.last)
-        z = np.zeros((n, 1), dtype=bool)
-        out["terminated"], out["truncated"], out["done"] = z, z.copy(), z.copy()
-        return out
+        return _with_cleared_flags(dict(self.last), n)
 
     def _reset_rows(self, idx: np.ndarray, start: np.ndarray | None = None, tgt: np.ndarray | None = None,
                     auto: bool = False) -> None:
@@ -401,7 +397,8 @@ class NavSim:
             obs[:, :NUM_BEAMS] = self._start_lidar()
             self._target_features(pose, tgt, obs)
         else:
-            obs = self._observe(pose, tgt, *self._sense(pose, at_start))[0]
+            raw = np.broadcast_to(self._start_reading(), (m, NUM_BEAMS)) if at_start else self.sensor(pose)[0]
+            obs = self._observation(pose, tgt, raw)[0]
         last = self.last
         if not last or m == n:
             self.last = {"observation": obs, "lidar": obs[:, :NUM_BEAMS].copy(), "pose": pose.astype(np.float32),
@@ -423,14 +420,6 @@ class NavSim:
             raise ValueError(f"{what} ({p[0]:g}, {p[1]:g}) is inside an obstacle of scenario {self.scenario.name!r} "
                              f"(footprint distance {d[bad[0]]:.3f} m <= {clearance} m)")
 
-    def scale_action(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Affine map of a in [-1, 1]^2 (clipped) to v in v_range, w in w_range (SPEC §1)."""
-        a = np.minimum(np.maximum(np.asarray(action, dtype=np.float64).reshape(self.num_envs, 2), -1.0), 1.0)
-        (v0, v1), (w0, w1) = self.v_range, self.w_range
-        v = (v0 + v1) * 0.5 + a[:, 0] * ((v1 - v0) * 0.5)
-        w = (w0 + w1) * 0.5 + a[:, 1] * ((w1 - w0) * 0.5)
-        return v, w
-
     def step(self, action: np.ndarray) -> dict[str, np.ndarray]:
         """Advance every robot by one control period with ``action`` [N, 2] in [-1, 1].
 
@@ -448,18 +437,8 @@ class NavSim:
             self.queue[:, :-1] = self.queue[:, 1:]
             self.queue[:, -1] = cmd
             cmd = applied
-        # exact unicycle step (unicycle_step, inlined on the pre-scaled command)
-        vdt, h = cmd[:, 0], cmd[:, 1]
-        hs = np.where(h == 0.0, 1e-300, h)  # sin(1e-300) / 1e-300 == 1.0 exactly: the straight-line limit
-        chord = np.sin(hs)
-        chord /= hs
-        chord *= vdt
         pose = self.pose
-        mid = pose[:, 2] + h
-        pose[:, 0] += chord * np.cos(mid)
-        pose[:, 1] += chord * np.sin(mid)
-        mid += h
-        pose[:, 2] = np.arctan2(np.sin(mid), np.cos(mid))  # wrap_angle
+        _unicycle_advance(pose, cmd[:, 0], cmd[:, 1])  # exact unicycle step
         steps = self.steps
         steps += 1
 
@@ -470,20 +449,16 @@ class NavSim:
         if rowmin.min() < 0.0:  # rangefinder: -1 = no hit (open arenas) -> range_max (above every threshold)
             raw = np.where(raw < 0.0, self.range_max, raw)
             rowmin = raw.min(axis=1)
-        obs = np.empty((n, NUM_BEAMS + 2), dtype=np.float32)
-        lidar = obs[:, :NUM_BEAMS]
-        r = self._noise(raw) if self._noisy else raw
-        np.minimum(np.maximum(r, self.range_min), self.range_max, out=lidar, casting="same_kind")
-        dist_t = self._target_features(pose, self.target, obs)
+        obs, dist_t = self._observation(pose, self.target, raw)
         collision = rowmin < self.collision_range
-        if self.sensor.n_dist:
+        if len(self.sensor.dist_idx):
             collision |= sd[:, self.sensor._dist_sl].min(axis=1) <= 0.0
         # on booleans a > b is a & ~b: a goal reached while colliding is a collision, a time-out needs no end
         goal = np.greater(dist_t < self.goal_radius, collision)
         terminated = collision | goal
         truncated = np.greater(steps >= self.max_steps, terminated)
         outcome = np.where(collision, COLLISION, np.where(goal, GOAL, truncated * TIMEOUT))[:, None]
-        out = {"observation": obs, "lidar": lidar.copy(), "pose": pose.astype(np.float32),
+        out = {"observation": obs, "lidar": obs[:, :NUM_BEAMS].copy(), "pose": pose.astype(np.float32),
                "target": self._target32.copy(), "outcome": outcome, "reward": _REWARD[outcome],
                "terminated": terminated[:, None], "truncated": truncated[:, None],
                "done": (terminated | truncated)[:, None]}
@@ -514,11 +489,14 @@ class NavSim:
         if self.num_reset:
             self._reset_rows(idx, auto=True)
         root = dict(self.last)  # where nothing was reset: the very arrays of ``nxt``
-        n = self.num_envs
-        root["outcome"] = np.zeros((n, 1), np.int64)
-        z = np.zeros((n, 1), dtype=bool)
-        root["terminated"], root["truncated"], root["done"] = z, z.copy(), z.copy()
-        return nxt, root
+        root["outcome"] = np.zeros((self.num_envs, 1), np.int64)
+        return nxt, _with_cleared_flags(root, self.num_envs)
+
+
+def _with_cleared_flags(obs: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
+    """``obs`` plus fresh all-False terminated / truncated / done [N, 1] (the start of an episode)."""
+    obs["terminated"], obs["truncated"], obs["done"] = (np.zeros((n, 1), dtype=bool) for _ in range(3))
+    return obs
 
 
 _OBS_KEYS = ("observation", "lidar", "pose", "target", "outcome")
