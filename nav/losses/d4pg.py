@@ -25,7 +25,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, _cache_values, dispatch_value_estimator
 
-from nav.losses.common import bootstrap_discount, preact_penalty
+from nav.losses.common import actor_preactivation, bootstrap_discount, preact_penalty
 from nav.losses.projection import categorical_projection
 
 
@@ -166,11 +166,16 @@ class D4PGLoss(LossModule):
     def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         weights = self._maybe_get_priority_weight(tensordict)
         td = tensordict.select(*self.actor_in_keys, strict=False).detach()
-        logits = self._logits(td, self.actor_network_params, self._cached_detached_value_params, True)
+        if self.preact_l2 > 0:  # one actor forward serves the action and the penalty on its pre-tanh output
+            pre = actor_preactivation(self, td)
+            td.set(self.tensor_keys.action, torch.tanh(pre))
+            logits = self._logits(td, None, self._cached_detached_value_params, False)
+        else:
+            logits = self._logits(td, self.actor_network_params, self._cached_detached_value_params, True)
         q = (logits.softmax(-1) * self.support).sum(-1)  # [B] expected return sum_j z_j p_j
         loss = self._reduce_loss(-q, tensordict=tensordict, weights=weights)
         if self.preact_l2 > 0:  # keeps tanh out of saturation (nav.losses.common.preact_penalty)
-            loss = loss + preact_penalty(self, tensordict, weights)
+            loss = loss + preact_penalty(self, tensordict, weights, pre)
         return loss, {}
 
     @dispatch
