@@ -13,12 +13,12 @@ seed: 0                   # seeds the learner, each worker (seed + worker index)
 device: auto              # learner device: auto (cuda when present) | cpu | cuda; collection always runs on CPU
 resume: null              # path to a run dir (or its checkpoints/last.pt): continue that run to its total_frames
 
-env:                      # realism knobs of the simulated robot (SPEC §1, off by default), passed to nav.envs.make_env
+env:                      # the simulated robot (SPEC §1): paper noise on, other realism knobs off; passed to nav.envs.make_env
   max_steps: 500          # control steps before truncation (0.2 s each)
   goal_radius: 0.25       # c_d, paper (authors' code: 0.35)
   collision_range: 0.12   # c_o, paper (authors' code: 0.18)
   w_max: 1.0              # angular speed bound (rad/s); authors' code 1.0, paper prints 0.1
-  range_noise_std: 0.0    # Gaussian lidar noise (m)
+  range_noise_std: 0.01   # Gaussian lidar noise (m): the paper's simulator (Gazebo TurtleBot3 Burger LDS-01 plugin, SPEC §1); 0 = noise-free
   beam_dropout: 0.0       # probability a beam returns max range
   action_delay: 0         # control steps between command and actuation
   velocity_scale: 1.0     # the authors scale actions by 0.8 on the real robot
@@ -28,7 +28,7 @@ env:                      # realism knobs of the simulated robot (SPEC §1, off 
 
 eval:                     # the paper's fifth agent: deterministic policy on the 4 fixed targets, never writes to replay
   every_frames: 5000      # evaluate every this many collected frames (0 disables periodic evaluation)
-  trials_per_target: 1    # deterministic policy + noise-free env: 1 trial per target is exact; raise with noise knobs
+  trials_per_target: 5    # periodic evaluation: 4 targets x 5 = 20 trials (the lidar noise makes trials differ)
   final_trials_per_target: 25   # the final evaluation at the end of training (paper protocol: 4 x 25 = 100)
   background: true        # run periodic evaluations in a background thread, off the learner's critical path
 

@@ -2,8 +2,12 @@
 
 ``make_agent(cfg, action_spec, device)`` reads ``cfg.agent`` (configs/agent/<name>.yaml) and ``cfg.optim``
 (configs/optim/default.yaml). The -P variants (prioritized replay) are the same agents: nothing here
-depends on the replay config; the losses read "priority_weight" when the batch has it and always write
+depends on the replay config; the losses read "priority_weight" when the batch has it (critic loss only,
+normalised by its batch maximum: ``nav.losses.common.CriticPriorityWeightMixin``) and always write
 "td_error" [B].
+
+``agent.final_layer_init`` (3e-3 in every agent config; missing = 3e-3, null / 0 = torch's default init):
+the last layer of every actor and critic is drawn from U(+-3e-3) (Lillicrap et al. 2016; ``nav.models``).
 
 ``update(agent, batch)``: one gradient step of every optimiser on one batch + ``target_updater.step()``.
 The losses are built so that each gradient reaches only its own parameters (the actor losses read detached
@@ -19,11 +23,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
+from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from nav.exploration import make_ou_module
-from nav.losses import D4PGLoss, DSACLoss, NavDDPGLoss
+from nav.losses import D4PGLoss, DSACLoss, NavDDPGLoss, NavSACLoss
 from nav.models import (
+    FINAL_LAYER_INIT,
     make_critic,
     make_deterministic_actor,
     make_gaussian_actor,
@@ -73,10 +78,12 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
     hidden = list(a.hidden)
     gamma = float(a.gamma)
     n_steps = int(_get(a, "n_steps", 1))
+    fli = a.get("final_layer_init", FINAL_LAYER_INIT)  # final-layer U(+-fli) init (nav.models)
+    fli = float(fli) if fli else None  # null / 0: torch's default init
 
     exploration = None
     if algo in ("ddpg", "pddrl"):
-        actor = make_deterministic_actor(obs_dim, act_dim, hidden, device)
+        actor = make_deterministic_actor(obs_dim, act_dim, hidden, device, fli)
         exploration = make_ou_module(
             spec,
             theta=float(_get(a, "ou_theta", 0.15)),
@@ -91,7 +98,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
         policy_explore = TensorDictSequential(actor, exploration)
         policy_eval = actor
         if algo == "ddpg":
-            critic = make_critic(obs_dim, act_dim, hidden, 1, device)
+            critic = make_critic(obs_dim, act_dim, hidden, 1, device, fli)
             loss = NavDDPGLoss(
                 actor,
                 critic,
@@ -102,7 +109,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
             )
         else:
             num_atoms = int(_get(a, "num_atoms", 51))
-            critic = make_critic(obs_dim, act_dim, hidden, num_atoms, device)
+            critic = make_critic(obs_dim, act_dim, hidden, num_atoms, device, fli)
             loss = D4PGLoss(
                 actor,
                 critic,
@@ -121,6 +128,8 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
             float(_get(a, "log_std_min", -5.0)),
             float(_get(a, "log_std_max", 2.0)),
             device,
+            fli,
+            eval_action=str(_get(a, "eval_action", "median")),
         )
         policy_explore = actor
         policy_eval = mean_actor
@@ -135,17 +144,16 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
             deactivate_vmap=not bool(_get(a, "vmap_critics", True)),
         )
         if algo == "sac":
-            critic = make_critic(obs_dim, act_dim, hidden, 1, device)
-            loss = SACLoss(actor, critic, loss_function=str(_get(a, "loss_function", "l2")), **sac_kwargs)
+            critic = make_critic(obs_dim, act_dim, hidden, 1, device, fli)
+            loss = NavSACLoss(actor, critic, loss_function=str(_get(a, "loss_function", "l2")), **sac_kwargs)
         else:
             variant = str(_get(a, "variant", "quantile"))
             nq = int(_get(a, "num_quantiles", 51))
             if variant == "quantile":
-                critic = make_quantile_critic(
-                    obs_dim, act_dim, hidden, nq, str(_get(a, "head", "direct")), int(_get(a, "n_cos", 64)), device
-                )
+                head, n_cos = str(_get(a, "head", "direct")), int(_get(a, "n_cos", 64))
+                critic = make_quantile_critic(obs_dim, act_dim, hidden, nq, head, n_cos, device, fli)
             else:
-                critic = make_critic(obs_dim, act_dim, hidden, 2, device)
+                critic = make_critic(obs_dim, act_dim, hidden, 2, device, fli)
             loss = DSACLoss(
                 actor,
                 critic,
@@ -204,7 +212,8 @@ def update(agent: Agent, batch: TensorDictBase) -> TensorDict:
     """One gradient step of every optimiser + one soft target update; writes "td_error" [B] into ``batch``.
 
     Returns detached scalar metrics: loss_actor, loss_value, (loss_alpha, alpha, entropy for sac/pdsrl),
-    q_mean / target_q_mean where the loss reports them, td_error_mean.
+    q_mean / target_q_mean where the loss reports them, td_error_mean, and ``finite`` (bool): False when a loss
+    or a gradient was NaN/inf, in which case no optimiser step and no target update were made.
     """
     work = batch if batch.device == agent.device else batch.to(agent.device)
     losses = agent.loss_module(work)
@@ -212,12 +221,21 @@ def update(agent: Agent, batch: TensorDictBase) -> TensorDict:
     for opt in agent.optimizers.values():
         opt.zero_grad(set_to_none=True)
     total.backward()
-    if agent.grad_clip is not None:
+    # A NaN/inf loss or gradient must not reach the weights: Adam would spread it to every parameter and the run
+    # would go on, reporting garbage. Check once per update (one host sync), skip the step if anything is bad.
+    grads = [p.grad for opt in agent.optimizers.values() for g in opt.param_groups for p in g["params"]
+             if p.grad is not None]
+    finite = bool(torch.isfinite(total)) and bool(torch.stack(torch._foreach_norm(grads)).isfinite().all())
+    if finite:
+        if agent.grad_clip is not None:
+            for opt in agent.optimizers.values():
+                torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], agent.grad_clip)
         for opt in agent.optimizers.values():
-            torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], agent.grad_clip)
-    for opt in agent.optimizers.values():
-        opt.step()
-    agent.target_updater.step()
+            opt.step()
+        agent.target_updater.step()
+    else:
+        for opt in agent.optimizers.values():
+            opt.zero_grad(set_to_none=True)
     if work is not batch:
         batch.set("td_error", work.get("td_error").to(batch.device))
     metrics = {}
@@ -231,4 +249,5 @@ def update(agent: Agent, batch: TensorDictBase) -> TensorDict:
         if "pred_value" in losses.keys():
             metrics["q_mean"] = losses["pred_value"].detach().mean()
             metrics["target_q_mean"] = losses["target_value"].detach().mean()
+    metrics["finite"] = torch.tensor(finite)
     return TensorDict(metrics, batch_size=[])

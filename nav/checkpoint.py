@@ -11,6 +11,9 @@ A run directory holds ``.hydra/config.yaml``, ``metrics.csv`` and ``checkpoints/
 
 from __future__ import annotations
 
+import hashlib
+import io
+import math
 import os
 import random
 from pathlib import Path
@@ -26,23 +29,50 @@ class CheckpointError(ValueError):
     """A checkpoint that is missing, unreadable or made for another agent/scenario."""
 
 
+#: file header of a nav checkpoint: magic, then the SHA-256 of the torch.save payload that follows. torch.load
+#: alone accepts a file with 4 KiB overwritten inside a tensor (it does not checksum tensor data), so the digest
+#: is what tells a damaged checkpoint from a good one. One file, so the write stays atomic (no sidecar to race).
+MAGIC = b"NAVCKPT\x02"
+_DIGEST = 32
+
+
 def atomic_save(obj, path: str | Path) -> Path:
-    """``torch.save`` to a temporary file in the same directory, fsync, then ``os.replace``.
+    """``torch.save`` (behind the checksum header) to a temporary file in the same directory, fsync, then
+    ``os.replace``.
 
     A crash mid-write leaves the previous checkpoint intact: ``os.replace`` is atomic on POSIX.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    payload = buf.getbuffer()
     try:
         with open(tmp, "wb") as f:
-            torch.save(obj, f)
+            f.write(MAGIC)
+            f.write(hashlib.sha256(payload).digest())
+            f.write(payload)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def _read_verified(p: Path) -> io.BytesIO:
+    """The torch.save payload of ``p`` after checking the header and the digest (CheckpointError otherwise)."""
+    data = p.read_bytes()
+    head = len(MAGIC) + _DIGEST
+    if len(data) < head or data[: len(MAGIC)] != MAGIC:
+        raise CheckpointError(f"checkpoint {p} is corrupt or not a nav checkpoint: no nav checkpoint header "
+                              f"(plain torch.save files and truncated files are refused)")
+    payload = memoryview(data)[head:]
+    if hashlib.sha256(payload).digest() != data[len(MAGIC):head]:
+        raise CheckpointError(f"checkpoint {p} is corrupt: its SHA-256 checksum does not match its contents "
+                              f"(damaged on disk or in transfer); use another checkpoint")
+    return io.BytesIO(payload)
 
 
 def resolve_checkpoint_path(path: str | Path, prefer: tuple[str, ...] = ("final.pt", "last.pt")) -> Path:
@@ -64,8 +94,9 @@ def resolve_checkpoint_path(path: str | Path, prefer: tuple[str, ...] = ("final.
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
     """Load and sanity-check a checkpoint (clear error for a missing, corrupt or foreign file)."""
     p = resolve_checkpoint_path(path)
+    buf = _read_verified(p)
     try:
-        ckpt = torch.load(p, map_location=map_location, weights_only=False)
+        ckpt = torch.load(buf, map_location=map_location, weights_only=False)
     except Exception as e:  # torch raises many types for a truncated / non-torch file
         raise CheckpointError(f"checkpoint {p} is corrupt or not a nav checkpoint: {type(e).__name__}: {e}") from e
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT or "state" not in ckpt:
@@ -74,8 +105,13 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return ckpt
 
 
+#: agent keys that fix the shapes of the saved networks: resuming with another value cannot load the weights
+ARCH_KEYS = ("obs_dim", "hidden", "num_atoms", "num_quantiles", "head", "n_cos", "variant", "num_qvalue_nets")
+
+
 def check_compatible(ckpt: dict, cfg: DictConfig) -> None:
-    """Refuse to resume a run with another agent or scenario than the checkpoint's."""
+    """Refuse to resume a run with another agent, scenario, network shape or a smaller replay than the
+    checkpoint's, naming the key and both values."""
     want = {"agent": cfg.agent.name, "algo": cfg.agent.algo, "scenario": str(cfg.scenario.name)}
     for key, value in want.items():
         if ckpt.get(key) != value:
@@ -83,6 +119,34 @@ def check_compatible(ckpt: dict, cfg: DictConfig) -> None:
                 f"checkpoint {ckpt.get('path')} was written for {key}={ckpt.get(key)!r}, "
                 f"but this run has {key}={value!r}; resume with the same agent and scenario"
             )
+    saved = ckpt.get("cfg") or {}
+    saved_agent = saved.get("agent") or {}
+    now_agent = OmegaConf.to_container(cfg.agent, resolve=True)
+    for key in ARCH_KEYS:
+        if key in saved_agent and saved_agent[key] != now_agent.get(key):
+            raise CheckpointError(
+                f"checkpoint {ckpt.get('path')} was written with agent.{key}={saved_agent[key]!r}, but this run "
+                f"has agent.{key}={now_agent.get(key)!r}; the saved networks cannot load into these"
+            )
+    saved_size = (saved.get("replay") or {}).get("size")
+    if saved_size is not None and ckpt.get("replay") is not None and int(cfg.replay.size) < int(saved_size):
+        raise CheckpointError(
+            f"replay.size={cfg.replay.size} is smaller than the checkpoint's replay.size={saved_size} "
+            f"({ckpt.get('path')}); resuming would silently drop transitions. Resume with replay.size={saved_size}"
+        )
+
+
+def nonfinite_tensors(state, prefix: str = "") -> list[str]:
+    """Names of the floating-point tensors in a (nested) state dict that hold NaN or inf."""
+    bad = []
+    if isinstance(state, dict):
+        for k, v in state.items():
+            bad += nonfinite_tensors(v, f"{prefix}{k}.")
+    elif isinstance(state, torch.Tensor) and state.is_floating_point() and not bool(torch.isfinite(state).all()):
+        bad.append(prefix.rstrip("."))
+    elif isinstance(state, float) and not math.isfinite(state):
+        bad.append(prefix.rstrip("."))
+    return bad
 
 
 def rng_state() -> dict:
@@ -112,6 +176,12 @@ def load_policy(path: str | Path, device: str = "cpu"):
     from nav.agents import make_agent  # local: keeps checkpoint I/O importable without the agent stack
 
     ckpt = load_checkpoint(path)
+    bad = nonfinite_tensors(ckpt["state"]["loss"])
+    if bad:
+        raise CheckpointError(
+            f"checkpoint {ckpt['path']} holds non-finite weights ({len(bad)} tensors with NaN/inf, e.g. "
+            f"{', '.join(bad[:3])}): the run that wrote it diverged, so there is no policy to evaluate"
+        )
     cfg = OmegaConf.create(ckpt["cfg"])
     agent = make_agent(cfg, Bounded(-1.0, 1.0, shape=(2,)), device=device)  # the env's action contract
     try:

@@ -133,11 +133,12 @@ def export_policy(policy, out_dir, env=None, meta: dict | None = None, torch_exp
 def export_checkpoint(checkpoint, out_dir=None, torch_export: bool = True) -> tuple[pathlib.Path, dict]:
     """Load a checkpoint / run dir (nav.checkpoint.load_policy) and export its actor."""
     from nav.envs import make_env
-    from nav.evaluate import _train_env_knobs, load_eval_policy
+    from nav.envs.knobs import train_env_knobs
+    from nav.evaluate import load_eval_policy
 
     policy, cfg_d, meta = load_eval_policy(checkpoint)
     scen = meta.get("train_scenario") or "s1"
-    env = make_env(scen, num_envs=1, **_train_env_knobs(cfg_d))
+    env = make_env(scen, num_envs=1, **train_env_knobs(cfg_d))
     out = pathlib.Path(out_dir) if out_dir else pathlib.Path(meta["run_dir"]) / "export"
     info = export_policy(policy, out, env, meta={k: meta.get(k) for k in ("agent", "algo", "checkpoint", "train_scenario")},
                          torch_export=torch_export)

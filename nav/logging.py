@@ -9,20 +9,20 @@ robot paths and the lidar rays into the same recording.
 from __future__ import annotations
 
 import csv
-import math
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 from torchrl.record.loggers import Logger
 
-# Columns of metrics.csv, in order. Every log step writes one row; missing values are left empty.
+# Columns of metrics.csv, in order. Every log step writes one row; missing values are left empty, NaN/inf written.
 METRIC_COLUMNS = (
     "frames", "updates", "episodes", "episode_reward_ma", "episode_success_ma", "episode_collision_ma",
     "loss_actor", "loss_value", "loss_alpha", "alpha", "entropy", "q_mean", "target_q_mean", "td_error_mean",
     "beta", "priority_mean", "buffer_size",
     "sps", "updates_per_s", "time_collect", "time_train", "time_total",
-    "eval_frames", "eval_success", "eval_collision", "eval_timeout", "eval_return",
+    "eval_frames", "eval_success", "eval_collision", "eval_timeout", "eval_return", "eval_skipped", "nonfinite_updates",
+    "learner_threads",
 )
 
 
@@ -50,16 +50,14 @@ class MetricsCSV:
             w.writerows(rows)
 
     def write(self, row: Mapping[str, float]) -> None:
-        clean = {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items() if _finite(v)}
+        """One row; a value that is NaN or inf is written as ``nan`` / ``inf`` (a diverged loss must show as
+        such), a value that is absent or None as an empty cell."""
+        clean = {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items() if v is not None}
         self._w.writerow(clean)
         self._f.flush()
 
     def close(self) -> None:
         self._f.close()
-
-
-def _finite(v) -> bool:
-    return v is not None and not (isinstance(v, float) and not math.isfinite(v))
 
 
 class RerunLogger(Logger):

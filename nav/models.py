@@ -17,6 +17,16 @@ Heads:
 - quantile critic (PDSRL): [.., num_quantiles] quantile values at fixed fractions, head
   ``direct`` (the MLP outputs them) or ``cosine`` (IQN cosine tau-embedding, the authors' head).
 - Gaussian critic (PDSRL ``variant: gaussian``, DSAC-T): [.., 2] = (mean, std pre-activation).
+
+Final-layer initialisation (``final_layer_init``, ``cfg.agent.final_layer_init``, 3e-3 in every agent config,
+the authors' ``final_layer_init: 0.003``): the weights and bias of the last Linear of every actor and critic
+head are drawn from U(-b, b), b = 3e-3, as in DDPG (Lillicrap et al. 2016, §7 "Experiment details": "final
+layer weights and biases of both the actor and critic were initialized from a uniform distribution
+[-3e-3, 3e-3] ... to ensure the initial outputs for the policy and value estimates were near zero") and the
+D4PG reference code. Near-zero initial pre-activations keep the actor's tanh out of saturation at the start
+(its gradient 1 - tanh^2 ~ 1) and start every critic near Q = 0 (the categorical critic near a uniform
+distribution over the atoms). The hidden layers keep torch's default init. ``None`` / 0 = torch's default
+init everywhere (the factories' default).
 """
 
 from __future__ import annotations
@@ -32,17 +42,42 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
 OBS_KEY = "observation"
 ACTION_KEY = "action"
+FINAL_LAYER_INIT = 3e-3  # Lillicrap et al. 2016 / D4PG / the authors' config; make_agent's default
 
 
-def mlp(in_features: int, out_features: int, hidden: Sequence[int], device=None) -> MLP:
-    """3x256 ReLU MLP of the paper (sizes from config); the last layer is linear."""
-    return MLP(
+def last_linear(module: nn.Module) -> nn.Linear:
+    """The last ``nn.Linear`` of ``module`` in registration order (an MLP's output layer)."""
+    linears = [m for m in module.modules() if isinstance(m, nn.Linear)]
+    if not linears:
+        raise ValueError(f"{type(module).__name__} has no nn.Linear layer")
+    return linears[-1]
+
+
+@torch.no_grad()
+def init_final_layer(module: nn.Module, bound: float | None) -> nn.Module:
+    """Re-draw the weights and bias of ``module``'s last Linear from U(-bound, bound) (DDPG's final-layer init,
+    see the module docstring); ``bound`` None or 0 leaves torch's default init. Returns ``module``."""
+    if bound:
+        layer = last_linear(module)
+        nn.init.uniform_(layer.weight, -float(bound), float(bound))
+        if layer.bias is not None:
+            nn.init.uniform_(layer.bias, -float(bound), float(bound))
+    return module
+
+
+def mlp(
+    in_features: int, out_features: int, hidden: Sequence[int], device=None, final_layer_init: float | None = None
+) -> MLP:
+    """3x256 ReLU MLP of the paper (sizes from config); the last layer is linear, initialised in
+    +-``final_layer_init`` when given (``init_final_layer``)."""
+    net = MLP(
         in_features=in_features,
         out_features=out_features,
         num_cells=list(hidden),
         activation_class=nn.ReLU,
         device=device,
     )
+    return init_final_layer(net, final_layer_init)
 
 
 def unbatched_action_spec(action_spec, device=None) -> Bounded:
@@ -58,9 +93,11 @@ def unbatched_action_spec(action_spec, device=None) -> Bounded:
 class DeterministicActorNet(nn.Module):
     """mu(s) = tanh(MLP(s)) (paper §III-C: tanh output activation)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], device=None):
+    def __init__(
+        self, obs_dim: int, act_dim: int, hidden: Sequence[int], device=None, final_layer_init: float | None = None
+    ):
         super().__init__()
-        self.net = mlp(obs_dim, act_dim, hidden, device)
+        self.net = mlp(obs_dim, act_dim, hidden, device, final_layer_init)
 
     def preactivation(self, obs: torch.Tensor) -> torch.Tensor:
         """The MLP output before tanh (for a saturation penalty in the loss)."""
@@ -86,9 +123,12 @@ class GaussianActorNet(nn.Module):
         log_std_min: float = -5.0,
         log_std_max: float = 2.0,
         device=None,
+        final_layer_init: float | None = None,
     ):
         super().__init__()
-        self.net = mlp(obs_dim, 2 * act_dim, hidden, device)
+        # one last layer for (loc, raw log-std): with final_layer_init both start near 0, i.e. tanh(loc) ~ 0 and
+        # log_std ~ the middle of [lo, hi]
+        self.net = mlp(obs_dim, 2 * act_dim, hidden, device, final_layer_init)
         self.log_std_min = float(log_std_min)
         self.log_std_max = float(log_std_max)
 
@@ -99,15 +139,34 @@ class GaussianActorNet(nn.Module):
 
 
 class TanhMean(nn.Module):
-    """Deterministic evaluation action of the tanh-Gaussian actor: tanh(loc) (TanhNormal's deterministic_sample)."""
+    """Deterministic evaluation action of the tanh-Gaussian actor a = tanh(u), u ~ N(loc, std^2).
 
-    def __init__(self, actor_net: GaussianActorNet):
+    ``mode="median"``: tanh(loc), TanhNormal's ``deterministic_sample``; per action dimension it is the median of
+    the squashed distribution. ``mode="mean"``: E[tanh(u)] per dimension, averaged over ``nodes`` fixed Gaussian
+    quantiles (deterministic: no random draw). The two agree while
+    std is small; they part when the policy is wide and its samples saturate at +-1 (a bang-bang policy with
+    loc ~ 0): the median is then an action the policy almost never takes, the mean is its average command, which
+    over one 0.2 s control step moves the robot as the samples do on average (the unicycle step is linear in v
+    and w to first order).
+    """
+
+    def __init__(self, actor_net: GaussianActorNet, mode: str = "median", nodes: int = 256):
         super().__init__()
+        if mode not in ("median", "mean"):
+            raise ValueError(f"eval_action={mode!r} is not one of median, mean")
         self.actor_net = actor_net
+        self.mode = mode
+        # standard-normal quantiles at the midpoints (i - 1/2) / K: a deterministic, stratified estimate of E[f(z)].
+        # Gauss-Hermite nodes fail here: with std ~ 7 tanh(loc + std z) is a step and 64 nodes still err by 0.02;
+        # midpoints err by < 1/K for a step and far less for smooth f (K = 256: < 4e-3)
+        q = (torch.arange(nodes, dtype=torch.float64) + 0.5) / nodes
+        self.register_buffer("z", torch.special.ndtri(q).float(), persistent=False)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        loc, _ = self.actor_net(obs)
-        return torch.tanh(loc)
+        loc, std = self.actor_net(obs)
+        if self.mode == "median":
+            return torch.tanh(loc)
+        return torch.tanh(loc.unsqueeze(-1) + std.unsqueeze(-1) * self.z).mean(-1)
 
 
 class CosineQuantileNet(nn.Module):
@@ -116,9 +175,18 @@ class CosineQuantileNet(nn.Module):
     phi(tau)_j = ReLU(sum_i cos(pi i tau) w_ij + b_j), i = 0..n_cos-1; the state-action features are
     multiplied elementwise by phi(tau) and a small MLP maps each product to one quantile value.
     With fixed taus this computes the same function class as the direct head at ~N times the cost.
+    ``final_layer_init`` applies to the output layer of ``head`` (the layer that writes the quantile values).
     """
 
-    def __init__(self, in_features: int, hidden: Sequence[int], taus: torch.Tensor, n_cos: int = 64, device=None):
+    def __init__(
+        self,
+        in_features: int,
+        hidden: Sequence[int],
+        taus: torch.Tensor,
+        n_cos: int = 64,
+        device=None,
+        final_layer_init: float | None = None,
+    ):
         super().__init__()
         hidden = list(hidden)
         width = hidden[-1]
@@ -132,6 +200,7 @@ class CosineQuantileNet(nn.Module):
         )
         self.embed = nn.Linear(n_cos, width, device=device)
         self.head = MLP(in_features=width, out_features=1, num_cells=[width], activation_class=nn.ReLU, device=device)
+        init_final_layer(self.head, final_layer_init)
         i = torch.arange(n_cos, dtype=torch.float32, device=device)
         self.register_buffer("cos_tau", torch.cos(math.pi * i * taus.to(device).view(-1, 1)))  # [N, n_cos]
 
@@ -147,9 +216,13 @@ def quantile_fractions(num_quantiles: int, device=None) -> torch.Tensor:
     return (2 * i - 1) / (2 * num_quantiles)
 
 
-def make_deterministic_actor(obs_dim: int, act_dim: int, hidden, device=None) -> TensorDictModule:
+def make_deterministic_actor(
+    obs_dim: int, act_dim: int, hidden, device=None, final_layer_init: float | None = None
+) -> TensorDictModule:
     return TensorDictModule(
-        DeterministicActorNet(obs_dim, act_dim, hidden, device), in_keys=[OBS_KEY], out_keys=[ACTION_KEY]
+        DeterministicActorNet(obs_dim, act_dim, hidden, device, final_layer_init),
+        in_keys=[OBS_KEY],
+        out_keys=[ACTION_KEY],
     )
 
 
@@ -163,11 +236,19 @@ def _tanh_bounds(action_spec: Bounded) -> dict:
 
 
 def make_gaussian_actor(
-    obs_dim: int, action_spec: Bounded, hidden, log_std_min=-5.0, log_std_max=2.0, device=None
+    obs_dim: int,
+    action_spec: Bounded,
+    hidden,
+    log_std_min=-5.0,
+    log_std_max=2.0,
+    device=None,
+    final_layer_init: float | None = None,
+    eval_action: str = "median",
 ) -> tuple[ProbabilisticActor, TensorDictModule]:
-    """Returns (stochastic actor for SACLoss / exploration, deterministic tanh(loc) actor sharing its weights)."""
+    """Returns (stochastic actor for SACLoss / exploration, deterministic actor sharing its weights: tanh(loc) for
+    ``eval_action="median"``, E[tanh(u)] for ``"mean"``; see ``TanhMean``)."""
     act_dim = action_spec.shape[-1]
-    net = GaussianActorNet(obs_dim, act_dim, hidden, log_std_min, log_std_max, device)
+    net = GaussianActorNet(obs_dim, act_dim, hidden, log_std_min, log_std_max, device, final_layer_init)
     actor = ProbabilisticActor(
         TensorDictModule(net, in_keys=[OBS_KEY], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
@@ -177,25 +258,36 @@ def make_gaussian_actor(
         default_interaction_type="random",
         return_log_prob=False,
     )
-    mean_actor = TensorDictModule(TanhMean(net), in_keys=[OBS_KEY], out_keys=[ACTION_KEY])
+    mean_actor = TensorDictModule(TanhMean(net, eval_action), in_keys=[OBS_KEY], out_keys=[ACTION_KEY])
     return actor, mean_actor
 
 
-def make_critic(obs_dim: int, act_dim: int, hidden, out_features: int = 1, device=None) -> ValueOperator:
-    """Q(s, a) -> [.., out_features] at "state_action_value" (scalar: 1, categorical: num_atoms, quantile: N)."""
+def make_critic(
+    obs_dim: int, act_dim: int, hidden, out_features: int = 1, device=None, final_layer_init: float | None = None
+) -> ValueOperator:
+    """Q(s, a) -> [.., out_features] at "state_action_value" (scalar: 1, categorical: num_atoms, quantile: N,
+    Gaussian: 2)."""
     return ValueOperator(
-        mlp(obs_dim + act_dim, out_features, hidden, device),
+        mlp(obs_dim + act_dim, out_features, hidden, device, final_layer_init),
         in_keys=[OBS_KEY, ACTION_KEY],
         out_keys=["state_action_value"],
     )
 
 
 def make_quantile_critic(
-    obs_dim: int, act_dim: int, hidden, num_quantiles: int, head: str = "direct", n_cos: int = 64, device=None
+    obs_dim: int,
+    act_dim: int,
+    hidden,
+    num_quantiles: int,
+    head: str = "direct",
+    n_cos: int = 64,
+    device=None,
+    final_layer_init: float | None = None,
 ) -> ValueOperator:
     if head == "direct":
-        return make_critic(obs_dim, act_dim, hidden, num_quantiles, device)
+        return make_critic(obs_dim, act_dim, hidden, num_quantiles, device, final_layer_init)
     if head == "cosine":
-        net = CosineQuantileNet(obs_dim + act_dim, hidden, quantile_fractions(num_quantiles), n_cos, device)
+        taus = quantile_fractions(num_quantiles)
+        net = CosineQuantileNet(obs_dim + act_dim, hidden, taus, n_cos, device, final_layer_init)
         return ValueOperator(net, in_keys=[OBS_KEY, ACTION_KEY], out_keys=["state_action_value"])
     raise ValueError(f"unknown quantile head {head!r}: expected 'direct' or 'cosine'")

@@ -1,36 +1,54 @@
-"""One command for the whole paper: train the sweep, evaluate everything, write the report (SPEC §4, §6).
+"""``python -m nav.paper``: the paper's sweep (Table I, Table II, Fig. 4-5), idempotent and resumable.
 
-    python -m nav.paper                       # paper budget: 8 approaches x S1-S4 x 3 seeds, 100-trial evals
-    python -m nav.paper --quick               # smoke budget: 1 seed, 2 000 frames per run, 1 trial per target
-    python -m nav.paper --dry-run             # print the commands, run nothing
-    python -m nav.paper --jobs 4 --seeds 0 1 2 3 4 --approaches pdsrl_p ddpg --scenarios s3
+    python -m nav.paper --budget-hours 2.5              # run what fits in 2.5 h, stop cleanly, run again later
+    python -m nav.paper --jobs 2 --scenarios s1         # two 1-thread runs side by side (the measured sweep mode)
+    python -m nav.paper --dry-run                       # the plan: each run's state and command
+    python -m nav.paper --quick --out /tmp/smoke        # smoke budget (2 000 frames): the pipeline, not a result
 
-Steps (each one a subprocess, so a crash of one run does not take the sweep down; finished steps are skipped
-when re-run, so the command is resumable):
+One sweep is many hours on a small machine, longer than any one session, so every invocation picks up where the
+last one stopped:
 
-1. train: ``python -m nav.train agent=<a> scenario=<s> seed=<k> hydra.run.dir=<out>/train/<a>/<s>/seed<k>``
-   (skipped when ``checkpoints/final.pt`` exists);
-2. evaluate (SPEC §6): each model on its training scenario (100 trials), the S3 models also on ``extra``
-   with 3 trials per target (paper Table II: 12 trials), and the BBA on every scenario:
-   ``python -m nav.evaluate checkpoint=<run> scenario=<s> out_dir=<out>/eval/<a>/<s>/seed<k>``
-   (skipped when ``summary.json`` exists);
-3. report: ``python -m nav.report <out> --out <out>/report`` (always re-run).
+1. **train** each cell (approach x scenario x seed) into ``<out>/train/<approach>/<scenario>/seed<k>/``: skipped
+   when its ``summary.json`` exists (training's own final evaluation, the paper's 100 trials with its simulator
+   noise, is the Table I evaluation), resumed with ``resume=`` when ``checkpoints/last.pt`` exists, else started.
+   Order: seed 0 of every cell first, and within a seed the paper's headline approaches first (PDSRL-P, PDDRL-P,
+   PDSRL, PDDRL, then DDPG-P, SAC-P, DDPG, SAC); S1 before S2-S4. A run that crashes leaves ``crashed.json``
+   (exit code, log tail) and is not retried unless ``--retry-crashed``.
+2. **evaluate**: the S3 models on ``extra`` (Table II: 3 trials per target as the paper, and 25) and the BBA on
+   every scenario, into ``<out>/eval/<approach>/<scenario>/seed<k>[_t<trials>]/``; skipped when done.
+3. **export** into ``--results`` (default ``results/``) what a reader needs and nothing heavy: per finished run
+   ``summary.json``, ``metrics.csv``, ``config.yaml``, ``eval_final/{summary.json,trials.csv,trajectories.npz}``;
+   every evaluation's files; the exported actor of seed 0 of every cell (``nav.export``); no replay buffers.
+4. **report**: ``python -m nav.report <results> --out <results>/report``.
 
-The layout written is the one ``nav.report`` documents.
+``--budget-hours H`` starts no training run that could not usefully begin before the deadline and, at the
+deadline, sends SIGTERM to the runs in flight: each writes ``checkpoints/last.pt`` (with its replay) and exits,
+to be resumed by the next invocation. ``--jobs N`` runs N trainings side by side; each learner's threads follow the
+load (``collector.learner_threads: auto``: 1 each with 2 jobs on 2 cores, which gets more runs per hour than one
+2-thread run, README). Progress: cells done / total and an estimate of the time left from the measured seconds per frame.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import shlex
+import shutil
+import signal
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
-LEARNED = ("ddpg", "sac", "ddpg_p", "sac_p", "pddrl", "pdsrl", "pddrl_p", "pdsrl_p")
+from tqdm import tqdm
+
+#: the paper's headline approaches first (the sweep's order within a seed)
+LEARNED = ("pdsrl_p", "pddrl_p", "pdsrl", "pddrl", "ddpg_p", "sac_p", "ddpg", "sac")
 SCENARIOS = ("s1", "s2", "s3", "s4")
-EXTRA_FROM = "s3"  # Table II: models trained on S3 run on the extra scenario
+EXTRA, EXTRA_FROM = "extra", "s3"  # Table II: models trained on S3 run on the extra scenario
+TABLE2_TRIALS = (3, 25)  # trials per target: the paper's 12 trials, and the 100-trial protocol
 #: --quick: a smoke test of the whole pipeline, not a result (2 000 frames cannot learn S2-S4).
 QUICK_TRAIN = (
     "scenario.total_frames=2000",
@@ -40,102 +58,302 @@ QUICK_TRAIN = (
     "checkpoint.every_frames=0",
     "checkpoint.save_replay=false",
     "log_every_frames=400",
-    "progress=false",
 )
+#: seconds per frame before any run of an approach has finished (1 thread, this repository's CPU)
+PRIOR_S_PER_FRAME = {"ddpg": 0.015, "pddrl": 0.015, "sac": 0.03, "pdsrl": 0.045}
+#: exit code of a training run stopped by SIGTERM (128 + 15): checkpointed, resumable
+INTERRUPTED = 128 + signal.SIGTERM
+#: no training run is started closer than this to the --budget-hours deadline (it would only start and stop)
+START_MARGIN_S = 120.0
 
 
-def build_steps(out: Path, approaches, scenarios, seeds, *, quick=False, trials_per_target=25, extra_trials=3,
-                train_args=(), python=sys.executable):
-    """The sweep as three lists of (command, done_marker) in run order: train, evaluate, report."""
-    out = Path(out)
-    tpt = 1 if quick else trials_per_target
-    extra_tpt = 1 if quick else extra_trials
-    train, evals = [], []
-    for a in approaches:
-        for s in scenarios:
+@dataclass(frozen=True)
+class Cell:
+    approach: str
+    scenario: str
+    seed: int
+
+    def run_dir(self, out: Path) -> Path:
+        return out / "train" / self.approach / self.scenario / f"seed{self.seed}"
+
+
+def plan(approaches, scenarios, seeds) -> list[Cell]:
+    """Every cell in run order: seed, then approach (headline first), then scenario."""
+    a_rank = {a: i for i, a in enumerate(LEARNED)}
+    s_rank = {s: i for i, s in enumerate(SCENARIOS)}
+    cells = [Cell(a, s, int(k)) for a in approaches for s in scenarios for k in seeds]
+    return sorted(cells, key=lambda c: (c.seed, a_rank[c.approach], s_rank[c.scenario]))
+
+
+def run_state(run: Path, retry_crashed: bool = False) -> str:
+    """done | crashed | resume | new."""
+    if (run / "summary.json").is_file():
+        return "done"
+    if (run / "crashed.json").is_file() and not retry_crashed:
+        return "crashed"
+    if (run / "checkpoints" / "last.pt").is_file():
+        return "resume"
+    return "new"
+
+
+def train_command(cell: Cell, out: Path, *, resume: bool, threads: int | str = "auto", quick: bool = False, train_args=(),
+                  python=sys.executable) -> list[str]:
+    run = cell.run_dir(out)
+    cmd = [python, "-m", "nav.train", f"agent={cell.approach}", f"scenario={cell.scenario}", f"seed={cell.seed}",
+           f"hydra.run.dir={run}", f"collector.learner_threads={threads}", "progress=false"]
+    if resume:
+        cmd.append(f"resume={run}")
+    return cmd + list(QUICK_TRAIN if quick else ()) + list(train_args)
+
+
+def eval_steps(out: Path, approaches, seeds, scenarios, *, quick=False, python=sys.executable):
+    """(command, out_dir, needs) of the evaluations: Table II and the BBA. ``needs``: the training run that must be
+    done first (None for the BBA)."""
+    steps = []
+    if EXTRA_FROM in scenarios:
+        for a in approaches:
             for k in seeds:
-                run = out / "train" / a / s / f"seed{k}"
-                cmd = [python, "-m", "nav.train", f"agent={a}", f"scenario={s}", f"seed={k}", f"hydra.run.dir={run}"]
-                cmd += list(QUICK_TRAIN if quick else ()) + list(train_args)
-                train.append((cmd, run / "checkpoints" / "final.pt"))
-                targets = [(s, tpt)] + ([("extra", extra_tpt)] if s == EXTRA_FROM else [])
-                for es, n in targets:
-                    ev = out / "eval" / a / es / f"seed{k}"
-                    evals.append(([python, "-m", "nav.evaluate", f"checkpoint={run}", f"scenario={es}", f"seed={k}",
-                                   f"eval.trials_per_target={n}", f"out_dir={ev}"], ev / "summary.json"))
-    for s in [*scenarios, "extra"]:
+                run = Cell(a, EXTRA_FROM, k).run_dir(out)
+                for n in (1,) if quick else TABLE2_TRIALS:
+                    ev = out / "eval" / a / EXTRA / f"seed{k}_t{n}"
+                    steps.append(([python, "-m", "nav.evaluate", f"checkpoint={run}", f"scenario={EXTRA}",
+                                   f"seed={k}", f"eval.trials_per_target={n}", f"out_dir={ev}"], ev, run))
+    for s in [*scenarios, EXTRA]:
         for k in seeds:
+            n = 1 if quick else 25
             ev = out / "eval" / "bba" / s / f"seed{k}"
-            n = extra_tpt if s == "extra" else tpt
-            evals.append(([python, "-m", "nav.evaluate", "agent=bba", f"scenario={s}", f"seed={k}",
-                           f"eval.trials_per_target={n}", f"out_dir={ev}"], ev / "summary.json"))
-    report = [([python, "-m", "nav.report", str(out), "--out", str(out / "report")], None)]
-    return train, evals, report
+            steps.append(([python, "-m", "nav.evaluate", "agent=bba", f"scenario={s}", f"seed={k}",
+                           f"eval.trials_per_target={n}", f"out_dir={ev}"], ev, None))
+    return steps
 
 
-def _run_all(steps, jobs: int, log_dir: Path) -> list[str]:
-    """Run the commands whose marker is missing, ``jobs`` at a time; return the failed commands."""
-    todo = [(cmd, m) for cmd, m in steps if m is None or not Path(m).exists()]
+def seconds_per_frame(out: Path) -> dict[str, float]:
+    """Measured wall seconds per frame by algorithm family, from the finished runs' summaries."""
+    acc: dict[str, list[float]] = {}
+    for p in (out / "train").glob("*/*/seed*/summary.json"):
+        s = json.loads(p.read_text())
+        if s.get("frames"):
+            acc.setdefault(s["agent"].removesuffix("_p"), []).append(s["wall_time_s"] / s["frames"])
+    return {**PRIOR_S_PER_FRAME, **{k: sum(v) / len(v) for k, v in acc.items()}}
+
+
+def frames_left(run: Path, budget: int) -> int:
+    m = run / "metrics.csv"
+    if not m.is_file():
+        return budget
+    lines = m.read_text().splitlines()
+    try:
+        return max(budget - int(float(lines[-1].split(",")[0])), 0) if len(lines) > 1 else budget
+    except ValueError:
+        return budget
+
+
+def budget_of(scenario: str, quick: bool) -> int:
+    return 2000 if quick else (30_000 if scenario == "s1" else 200_000)
+
+
+class Jobs:
+    """Training subprocesses, ``jobs`` at a time, each in its own session (so a SIGTERM reaches it alone)."""
+
+    def __init__(self, out: Path, jobs: int, deadline: float | None):
+        self.out, self.jobs, self.deadline = out, max(1, jobs), deadline
+        self.running: dict[Cell, tuple[subprocess.Popen, float, object]] = {}
+        self.finished: dict[str, list[Cell]] = {"done": [], "crashed": [], "interrupted": []}
+        self.stopping = False
+
+    def start(self, cell: Cell, cmd: list[str]) -> None:
+        run = cell.run_dir(self.out)
+        run.mkdir(parents=True, exist_ok=True)
+        (run / "crashed.json").unlink(missing_ok=True)
+        log = open(run / "train.log", "a")
+        log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(cmd)}\n")
+        log.flush()
+        p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        self.running[cell] = (p, time.monotonic(), log)
+
+    def poll(self) -> list[Cell]:
+        ended = []
+        for cell, (p, _, log) in list(self.running.items()):
+            rc = p.poll()
+            if rc is None:
+                continue
+            log.close()
+            del self.running[cell]
+            run = cell.run_dir(self.out)
+            if rc == 0 and (run / "summary.json").is_file():
+                self.finished["done"].append(cell)
+            elif rc == INTERRUPTED or self.stopping:
+                self.finished["interrupted"].append(cell)
+            else:
+                tail = (run / "train.log").read_text()[-3000:]
+                (run / "crashed.json").write_text(json.dumps({"exit_code": rc, "log_tail": tail}, indent=1))
+                self.finished["crashed"].append(cell)
+            ended.append(cell)
+        return ended
+
+    def stop_all(self, grace_s: float = 180.0) -> None:
+        """SIGTERM every run (each checkpoints and exits); SIGKILL what is left after ``grace_s``."""
+        self.stopping = True
+        for p, _, _ in self.running.values():
+            p.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        while self.running and time.monotonic() - t0 < grace_s:
+            self.poll()
+            time.sleep(0.5)
+        for p, _, _ in self.running.values():
+            os.killpg(p.pid, signal.SIGKILL)
+        self.poll()
+
+
+def train_all(cells, out: Path, *, jobs: int, threads, deadline: float | None, quick: bool, train_args,
+              retry_crashed: bool) -> dict[str, list[Cell]]:
+    states = {c: run_state(c.run_dir(out), retry_crashed) for c in cells}
+    todo = [c for c in cells if states[c] in ("new", "resume")]
+    done0 = sum(s == "done" for s in states.values())
+    pool = Jobs(out, jobs, deadline)
+    spf = seconds_per_frame(out)
+    bar = tqdm(total=len(cells), initial=done0, unit="run", desc="nav.paper train", dynamic_ncols=True)
+
+    def eta() -> float:
+        left = sum(frames_left(c.run_dir(out), budget_of(c.scenario, quick)) * spf[c.approach.removesuffix("_p")]
+                   for c in todo + list(pool.running))
+        return left / max(1, jobs)
+
+    try:
+        while todo or pool.running:
+            now = time.time()
+            if deadline is not None and now >= deadline:
+                tqdm.write(f"[nav.paper] budget reached: stopping {len(pool.running)} run(s) with checkpoints")
+                pool.stop_all()
+                break
+            while todo and len(pool.running) < pool.jobs and (deadline is None or deadline - now > START_MARGIN_S):
+                cell = todo.pop(0)
+                resume = run_state(cell.run_dir(out), retry_crashed) == "resume"
+                pool.start(cell, train_command(cell, out, resume=resume, threads=threads, quick=quick,
+                                               train_args=train_args))
+                tqdm.write(f"[nav.paper] {'resume' if resume else 'start '} {cell.approach}/{cell.scenario}/"
+                           f"seed{cell.seed}")
+            for cell in pool.poll():
+                kind = next(k for k, v in pool.finished.items() if cell in v)
+                if kind == "done":
+                    bar.update(1)
+                    spf = seconds_per_frame(out)
+                tqdm.write(f"[nav.paper] {kind:<11} {cell.approach}/{cell.scenario}/seed{cell.seed}")
+            bar.set_postfix(running=len(pool.running), queued=len(todo), eta_h=f"{eta() / 3600:.1f}")
+            if deadline is not None and not pool.running and todo and deadline - time.time() <= START_MARGIN_S:
+                break
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        tqdm.write("[nav.paper] interrupted: stopping the runs with checkpoints")
+        pool.stop_all()
+    finally:
+        bar.close()
+    pool.finished["not_started"] = todo
+    pool.finished["crashed_before"] = [c for c in cells if states[c] == "crashed"]
+    return pool.finished
+
+
+def evaluate_all(steps, jobs: int) -> list[str]:
+    """Run the evaluations whose out_dir has no summary.json and whose training run is done."""
     failed = []
-    log_dir.mkdir(parents=True, exist_ok=True)
-
-    def one(i_cmd):
-        i, (cmd, _) = i_cmd
-        log = log_dir / f"{i:04d}.log"
-        print(f"[nav.paper] {shlex.join(cmd)}  (log {log})", flush=True)
-        with open(log, "w") as f:
-            rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT)
+    todo = [(cmd, ev) for cmd, ev, needs in steps
+            if not (ev / "summary.json").is_file() and (needs is None or (needs / "summary.json").is_file())]
+    for cmd, ev in tqdm(todo, desc="nav.paper evaluate", unit="eval", dynamic_ncols=True):
+        ev.mkdir(parents=True, exist_ok=True)
+        with open(ev.parent / f"{ev.name}.log", "w") as log:
+            rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT)
         if rc != 0:
-            print(f"[nav.paper] FAILED rc={rc}: {shlex.join(cmd)}; see {log}", flush=True)
             failed.append(shlex.join(cmd))
-
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        list(pool.map(one, enumerate(todo)))
     return failed
+
+
+#: files of a finished training run copied into the results (small; no checkpoints, no replay)
+RUN_FILES = ("summary.json", "metrics.csv", "eval_final/summary.json", "eval_final/trials.csv",
+             "eval_final/trajectories.npz")
+EVAL_FILES = ("summary.json", "trials.csv", "trajectories.npz")
+
+
+def export_results(out: Path, results: Path, python=sys.executable) -> int:
+    """Copy what a reader needs from ``out`` into ``results`` (layout kept); export seed 0's actor per cell."""
+    n = 0
+    for run in sorted((out / "train").glob("*/*/seed*")):
+        dst = results / "train" / run.relative_to(out / "train")
+        if (run / "crashed.json").is_file():
+            dst.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(run / "crashed.json", dst / "crashed.json")
+        if not (run / "summary.json").is_file():
+            continue
+        for f in RUN_FILES:
+            if (run / f).is_file():
+                (dst / f).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(run / f, dst / f)
+        if (run / ".hydra" / "config.yaml").is_file():
+            shutil.copy2(run / ".hydra" / "config.yaml", dst / "config.yaml")
+            (dst / ".hydra").mkdir(exist_ok=True)  # nav.report finds a training run by its .hydra/config.yaml
+            shutil.copy2(run / ".hydra" / "config.yaml", dst / ".hydra" / "config.yaml")
+        if run.name == "seed0" and not (dst / "export" / "actor.ts").is_file():
+            subprocess.call([python, "-m", "nav.export", f"checkpoint={run}", f"out={dst / 'export'}",
+                             "--no-torch-export"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        n += 1
+    for ev in sorted((out / "eval").glob("*/*/*")):
+        if ev.is_dir() and (ev / "summary.json").is_file():
+            dst = results / "eval" / ev.relative_to(out / "eval")
+            dst.mkdir(parents=True, exist_ok=True)
+            for f in EVAL_FILES:
+                if (ev / f).is_file():
+                    shutil.copy2(ev / f, dst / f)
+    return n
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m nav.paper", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", default="runs/paper", help="sweep directory (default runs/paper)")
-    ap.add_argument("--quick", action="store_true", help="smoke budget: 1 seed, 2000 frames, 1 trial per target")
-    ap.add_argument("--dry-run", action="store_true", help="print the commands and exit")
-    ap.add_argument("--seeds", type=int, nargs="+", default=None, help="training seeds (default 0 1 2; --quick: 0)")
+    ap.add_argument("--out", default="runs/paper", help="sweep directory with the full runs (default runs/paper)")
+    ap.add_argument("--results", default="results", help="where the committed results go (default results/)")
+    ap.add_argument("--quick", action="store_true", help="smoke budget: 2000 frames, 1 trial per target")
+    ap.add_argument("--dry-run", action="store_true", help="print the plan (state and command of each step)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--approaches", nargs="+", default=list(LEARNED), choices=list(LEARNED))
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
-    ap.add_argument("--trials-per-target", type=int, default=25, help="evaluation trials per target (paper: 25)")
-    ap.add_argument("--jobs", type=int, default=1, help="training runs in parallel (each uses 4 collector workers)")
-    ap.add_argument("--skip-train", action="store_true", help="only evaluate existing runs and report")
+    ap.add_argument("--jobs", type=int, default=1, help="training runs side by side")
+    ap.add_argument("--threads", default="auto",
+                    help="collector.learner_threads of every run (default auto: follows the load, nav/threads.py)")
+    ap.add_argument("--budget-hours", type=float, default=None, help="stop cleanly (checkpointed) after H hours")
+    ap.add_argument("--skip-train", action="store_true", help="only evaluate, export and report")
+    ap.add_argument("--retry-crashed", action="store_true", help="run again the runs that left crashed.json")
     ap.add_argument("--train-arg", action="append", default=[], help="extra Hydra override for every training run")
     args = ap.parse_args(argv)
-    seeds = args.seeds if args.seeds is not None else ([0] if args.quick else [0, 1, 2])
-    out = Path(args.out)
-    train, evals, report = build_steps(out, args.approaches, args.scenarios, seeds, quick=args.quick,
-                                       trials_per_target=args.trials_per_target, train_args=args.train_arg)
-    if args.skip_train:
-        train = []
+    out, results = Path(args.out), Path(args.results)
+    deadline = time.time() + 3600 * args.budget_hours if args.budget_hours else None
+    threads = args.threads
+    cells = plan(args.approaches, args.scenarios, args.seeds)
+    evals = eval_steps(out, args.approaches, args.seeds, args.scenarios, quick=args.quick)
     if args.dry_run:
-        for name, steps in (("train", train), ("evaluate", evals), ("report", report)):
-            print(f"# {name}: {len(steps)} command(s)")
-            for cmd, _ in steps:
-                print(shlex.join(cmd))
+        print(f"# train: {len(cells)} run(s)")
+        for c in cells:
+            st = run_state(c.run_dir(out), args.retry_crashed)
+            cmd = train_command(c, out, resume=st == "resume", threads=threads, quick=args.quick,
+                                train_args=args.train_arg)
+            print(f"[{st}] {shlex.join(cmd)}")
+        print(f"# evaluate: {len(evals)} evaluation(s)")
+        for cmd, ev, _ in evals:
+            print(f"[{'done' if (ev / 'summary.json').is_file() else 'todo'}] {shlex.join(cmd)}")
+        print(f"# report: {sys.executable} -m nav.report {results} --out {results / 'report'}")
         return 0
-    failed = _run_all(train, args.jobs, out / "logs" / "train")
-    failed += _run_all([(c, m) for c, m in evals if _checkpoint_ready(c)], max(args.jobs, 1), out / "logs" / "eval")
-    failed += _run_all(report, 1, out / "logs" / "report")
-    if failed:
-        print(f"[nav.paper] {len(failed)} command(s) failed:\n  " + "\n  ".join(failed))
-        return 1
-    print(f"[nav.paper] done: {out / 'report' / 'table1.md'}")
-    return 0
-
-
-def _checkpoint_ready(cmd) -> bool:
-    """Evaluate a checkpoint only if its training run finished (BBA always)."""
-    for a in cmd:
-        if a.startswith("checkpoint="):
-            run = Path(a.split("=", 1)[1])
-            return (run / "checkpoints" / "final.pt").exists()
-    return True
+    finished = {"done": [], "crashed": [], "interrupted": [], "not_started": [], "crashed_before": []}
+    if not args.skip_train:
+        finished = train_all(cells, out, jobs=args.jobs, threads=threads, deadline=deadline, quick=args.quick,
+                             train_args=args.train_arg, retry_crashed=args.retry_crashed)
+    failed = [] if deadline is not None and time.time() >= deadline else evaluate_all(evals, args.jobs)
+    n = export_results(out, results)
+    rep = subprocess.call([sys.executable, "-m", "nav.report", str(results), "--out", str(results / "report")])
+    done = sum(run_state(c.run_dir(out)) == "done" for c in cells)
+    print(f"[nav.paper] {done}/{len(cells)} training runs done ({len(finished['done'])} this time); "
+          f"{len(finished['interrupted'])} stopped with checkpoints, {len(finished['not_started'])} not started, "
+          f"{len(finished['crashed']) + len(finished['crashed_before'])} crashed (see crashed.json); "
+          f"{len(failed)} evaluation(s) failed; {n} run(s) exported to {results}; report rc={rep}")
+    for cmd in failed:
+        print(f"  failed: {cmd}")
+    return 0 if not (finished["crashed"] or failed or rep) else 1
 
 
 if __name__ == "__main__":

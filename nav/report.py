@@ -7,7 +7,8 @@ Directory layout read (everything is discovered recursively under the given dirs
 
 * **evaluations**: every ``summary.json`` written by ``nav.evaluate`` is one evaluation. Fields used:
   ``approach`` (bba ddpg sac ddpg_p sac_p pddrl pdsrl pddrl_p pdsrl_p; falls back to ``agent``), ``scenario``
-  (the evaluation scenario), ``train_scenario`` (null for BBA), ``seed`` (the training seed), ``success`` /
+  (the evaluation scenario), ``train_scenario`` (null for BBA; an MJCF path counts by its stem, as the
+  evaluation names a user's arena), ``seed`` (the training seed), ``success`` /
   ``collision`` / ``timeout`` (%), ``mean_path_length``, ``mean_steps_to_goal``, ``run_dir`` (the training run,
   optional). Beside it: ``trials.csv`` (per-trial rows, used for paired comparisons) and ``trajectories.npz``
   (paths + arena obstacles, used for the trajectory figures). The same (approach, scenario, train_scenario,
@@ -21,13 +22,15 @@ Directory layout read (everything is discovered recursively under the given dirs
 ``<sweep>/eval/<approach>/<scenario>/seed<k>/`` (``scenario`` = ``extra`` for the Table II runs of the S3
 models), which is one instance of this layout.
 
-Outputs (in ``--out``, default ``<first dir>/report``): ``table1.md`` / ``table1.csv`` (rows = S1-S4, columns
-= BBA + the 8 learned approaches, success %: mean over seeds and, with several seeds, a 95% percentile
-bootstrap CI from ``torchrl.collectors.bootstrap_estimate``; the paper's value beside ours),
-``table1_detail.csv`` (all metrics per cell), ``table2.md`` / ``table2.csv`` (extra scenario, models trained
-on S3: success and crash %), ``comparisons.md`` / ``.csv`` (``torchrl.collectors.paired_comparison`` of the
+Outputs (in ``--out``, default ``<first dir>/report``): ``table1.md`` / ``table1.csv`` (rows = S1-S4, then
+every other scenario evaluated where it was trained or by the BBA, e.g. a user's own arena; columns = BBA +
+the 8 learned approaches, success %: mean over seeds and, with several seeds, a 95% percentile bootstrap CI
+from ``torchrl.collectors.bootstrap_estimate``; the paper's value beside ours), ``table1_detail.csv`` (all
+metrics per cell), ``table2.md`` / ``table2.csv`` (extra scenario, models trained on S3: success and crash %),
+``transfer.md`` / ``.csv`` (every other evaluation on a scenario the model was not trained on),
+``comparisons.md`` / ``.csv`` (``torchrl.collectors.paired_comparison`` of the
 distributional vs scalar critics and prioritized vs uniform replay, paired by seed, or by trial with one
-seed), ``fig4_training_reward.png`` and ``fig5_trajectories_<scenario>.png``.
+seed), ``fig4_training_reward.png`` and ``fig5_trajectories_<scenario>.png`` (one per evaluated scenario).
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ import pathlib
 import sys
 
 import numpy as np
+
+from nav.cli import user_errors
 
 APPROACHES = ("bba", "ddpg", "sac", "ddpg_p", "sac_p", "pddrl", "pdsrl", "pddrl_p", "pdsrl_p")
 LABELS = dict(zip(APPROACHES, ("BBA", "DDPG", "SAC", "DDPG-P", "SAC-P", "PDDRL", "PDSRL", "PDDRL-P", "PDSRL-P"), strict=True))
@@ -63,6 +68,15 @@ METRICS = ("success", "collision", "timeout", "mean_path_length", "mean_steps_to
 
 
 # ------------------------------------------------------------------------------------------ discovery
+def scenario_key(name) -> str | None:
+    """A scenario label as the report compares them: lower case, an MJCF path by its stem (``nav.scenarios``
+    names a user's arena ``/x/my_arena.xml`` "my_arena", while a training config keeps the path)."""
+    if name in (None, "None", "null", ""):
+        return None
+    s = str(name)
+    return pathlib.Path(s).stem.lower() if s.lower().endswith(".xml") else s.lower()
+
+
 def find_evaluations(dirs) -> list[dict]:
     """All summary.json under ``dirs`` as dicts (plus ``_dir``), deduplicated (newest wins)."""
     found: dict[tuple, tuple[float, dict]] = {}
@@ -76,9 +90,8 @@ def find_evaluations(dirs) -> list[dict]:
             if not isinstance(s, dict) or "success" not in s or "scenario" not in s:
                 continue
             s["approach"] = str(s.get("approach") or s.get("agent") or "policy").lower()
-            s["scenario"] = str(s["scenario"]).lower()
-            ts = s.get("train_scenario")
-            s["train_scenario"] = None if ts in (None, "None", "null") else str(ts).lower()
+            s["scenario"] = scenario_key(s["scenario"])
+            s["train_scenario"] = scenario_key(s.get("train_scenario"))
             s["seed"] = int(s.get("seed") or 0)
             s["_dir"] = str(p.parent)
             key = (s["approach"], s["scenario"], s["train_scenario"], s["seed"])
@@ -89,11 +102,22 @@ def find_evaluations(dirs) -> list[dict]:
 
 
 def _is_table1(s: dict) -> bool:
-    return s["scenario"] in TABLE1_SCENARIOS and (s["train_scenario"] in (None, s["scenario"]))
+    """A Table I cell: evaluated where it was trained (or the BBA), on any scenario but extra (Table II's)."""
+    return s["scenario"] != EXTRA and s["train_scenario"] in (None, s["scenario"])
 
 
 def _is_table2(s: dict) -> bool:
     return s["scenario"] == EXTRA and s["train_scenario"] in (None, "s3")
+
+
+def _is_transfer(s: dict) -> bool:
+    """Trained on one scenario, evaluated on another (Table II's S3 -> extra aside)."""
+    return s["train_scenario"] not in (None, s["scenario"]) and not _is_table2(s)
+
+
+def table1_scenarios(evals: list[dict]) -> list[str]:
+    """Table I's rows: the paper's S1-S4, then every other scenario with a Table I evaluation (a user's arena)."""
+    return [*TABLE1_SCENARIOS, *sorted({s["scenario"] for s in evals if _is_table1(s)} - set(TABLE1_SCENARIOS))]
 
 
 def find_training_runs(dirs, evaluations=()) -> list[dict]:
@@ -120,7 +144,7 @@ def find_training_runs(dirs, evaluations=()) -> list[dict]:
                 scen = cfg.get("scenario") or {}
                 runs[key] = {
                     "approach": str(agent.get("name")).lower(),
-                    "scenario": str(scen.get("name") if isinstance(scen, dict) else scen).lower(),
+                    "scenario": scenario_key(scen.get("name") if isinstance(scen, dict) else scen),
                     "seed": int(cfg.get("seed") or 0),
                     "metrics_path": m,
                 }
@@ -226,18 +250,19 @@ def table1(evals: list[dict]):
     import pandas as pd
 
     t1 = [s for s in evals if _is_table1(s)]
+    scenarios = table1_scenarios(evals)
     approaches = list(APPROACHES) + sorted({s["approach"] for s in t1} - set(APPROACHES))
     detail = []
-    for scen in TABLE1_SCENARIOS:
+    for scen in scenarios:
         for a in approaches:
             cell = [s for s in t1 if s["scenario"] == scen and s["approach"] == a]
             row = {"scenario": scen, "approach": a, "paper_success": PAPER_TABLE1.get(scen, {}).get(a)}
-            row.update(cell_stats(cell) if cell else {"n_seeds": 0})
+            row.update(cell_stats(cell))  # every column, also for an empty cell (then None / 0 seeds)
             detail.append(row)
     detail = pd.DataFrame(detail)
     wide = detail.pivot(index="scenario", columns="approach", values="success_mean").reindex(
-        index=list(TABLE1_SCENARIOS), columns=approaches
-    )
+        index=scenarios, columns=approaches
+    ).astype(float)
     return detail, wide, approaches
 
 
@@ -249,7 +274,7 @@ def write_table1_md(path, detail, approaches):
         head,
         "|" + "---|" * (len(approaches) + 1),
     ]
-    for scen in TABLE1_SCENARIOS:
+    for scen in detail["scenario"].unique():
         cells = []
         for a in approaches:
             r = detail[(detail.scenario == scen) & (detail.approach == a)].iloc[0]
@@ -262,7 +287,7 @@ def write_table1_md(path, detail, approaches):
               "|---|---|---|---|---|---|---|---|"]
     for _, r in detail.iterrows():
         if _missing(r.get("n_seeds")) or not r.get("n_seeds"):
-            continue
+            continue  # an empty cell
         lines.append(
             f"| {r.scenario.upper()} | {LABELS.get(r.approach, r.approach)} | {int(r.n_seeds)} | "
             f"{_fmt(r.success_mean, r.success_ci_low, r.success_ci_high, int(r.n_seeds))} | "
@@ -303,6 +328,40 @@ def write_table2_md(path, df):
         )
     if df.empty:
         lines.append("| (no extra-scenario evaluations found) | | | |")
+    pathlib.Path(path).write_text("\n".join(lines) + "\n")
+
+
+def transfer_table(evals: list[dict]):
+    """One row per (train scenario, evaluation scenario, approach) of the ``_is_transfer`` evaluations."""
+    import pandas as pd
+
+    t = [s for s in evals if _is_transfer(s)]
+    keys = sorted({(s["train_scenario"], s["scenario"], s["approach"]) for s in t},
+                  key=lambda k: (k[0], k[1], APPROACHES.index(k[2]) if k[2] in APPROACHES else len(APPROACHES), k[2]))
+    rows = []
+    for train, scen, a in keys:
+        cell = [s for s in t if (s["train_scenario"], s["scenario"], s["approach"]) == (train, scen, a)]
+        rows.append({"train_scenario": train, "scenario": scen, "approach": a, "trials_per_seed": cell[0].get("trials"),
+                     **cell_stats(cell)})
+    return pd.DataFrame(rows)
+
+
+def write_transfer_md(path, df):
+    lines = [
+        "# Transfer — evaluated on another scenario than trained on (mean [95% CI] over seeds; Table II aside)",
+        "",
+        "| Trained on | Evaluated on | Approach | trials | success % | collision % | timeout % |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for _, r in df.iterrows():
+        n = int(r.n_seeds)
+        lines.append(
+            f"| {r.train_scenario.upper()} | {r.scenario.upper()} | {LABELS.get(r.approach, r.approach)} | "
+            f"{r.trials_per_seed} x {n} | {_fmt(r.success_mean, r.success_ci_low, r.success_ci_high, n)} | "
+            f"{_fmt(r.collision_mean)} | {_fmt(r.timeout_mean)} |"
+        )
+    if df.empty:
+        lines.append("| (no cross-scenario evaluations found) | | | | | | |")
     pathlib.Path(path).write_text("\n".join(lines) + "\n")
 
 
@@ -450,6 +509,10 @@ def make_report(dirs, out=None) -> dict:
     t2.to_csv(out / "table2.csv", index=False)
     write_table2_md(out / "table2.md", t2)
     written["table2_md"] = out / "table2.md"
+    tr = transfer_table(evals)
+    tr.to_csv(out / "transfer.csv", index=False)
+    write_transfer_md(out / "transfer.md", tr)
+    written["transfer_md"] = out / "transfer.md"
     write_comparisons(out, compare(evals))
     written["comparisons_md"] = out / "comparisons.md"
     runs = find_training_runs(dirs, evals)
@@ -467,7 +530,8 @@ def main(argv=None) -> None:
     ap.add_argument("dirs", nargs="+", help="sweep / evaluation directories (searched recursively)")
     ap.add_argument("--out", default=None, help="output dir (default: <first dir>/report)")
     args = ap.parse_args(argv)
-    written = make_report(args.dirs, args.out)
+    with user_errors("nav.report"):  # no evaluations found, unreadable files: one line, exit 2
+        written = make_report(args.dirs, args.out)
     for k, v in written.items():
         print(f"{k}: {v}")
     print((pathlib.Path(written["table1_md"])).read_text())
@@ -475,4 +539,7 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
+    from nav.cli import pop_debug_flag
+
+    pop_debug_flag()
     main()

@@ -25,8 +25,10 @@ import mujoco
 import numpy as np
 import yaml
 
+from nav.resources import mjcf_dir
+
 SCENARIOS = ("s1", "s2", "s3", "s4", "extra")
-MJCF_DIR = pathlib.Path(__file__).resolve().parent.parent / "mjcf"
+MJCF_DIR = mjcf_dir()
 ROBOT_XML = MJCF_DIR / "robot.xml"
 
 #: names the robot file defines (mjcf/robot.xml); a scenario without them is rejected.
@@ -167,7 +169,13 @@ def load_scenario(name_or_path) -> Scenario:
     if not meta_path.is_file():
         raise ValueError(f"scenario metadata {str(meta_path)!r} (start_pose, targets, goal_region) not found "
                          f"beside {str(xml_path)!r}")
-    meta = yaml.safe_load(meta_path.read_text()) or {}
+    try:
+        with open(meta_path) as f:  # a file stream, so YAML's error marks name the file, not "<unicode string>"
+            meta = yaml.safe_load(f) or {}
+    except yaml.YAMLError as e:
+        raise ValueError(f"scenario metadata {str(meta_path)!r} is not valid YAML: {e}") from e
+    if not isinstance(meta, dict):
+        raise ValueError(f"scenario metadata {str(meta_path)!r} must be a mapping (start_pose, targets, goal_region)")
     for key in ("start_pose", "targets", "goal_region"):
         if key not in meta:
             raise ValueError(f"scenario metadata {str(meta_path)!r} lacks {key!r}")

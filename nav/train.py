@@ -16,7 +16,11 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 import random
+import signal
+import sys
+import threading
 import time
 from collections import deque
 from pathlib import Path
@@ -40,9 +44,11 @@ from nav.checkpoint import (
     rng_state,
     set_rng_state,
 )
+from nav.cli import pop_debug_flag, user_errors
 from nav.envs.sim import AFTER_GOAL
 from nav.logging import MetricsCSV, make_logger
 from nav.replay import NStepWriter, anneal_beta, make_replay_buffer, validate_replay_cfg
+from nav.resources import config_dir
 
 
 def resolve_device(name: str) -> torch.device:
@@ -56,29 +62,94 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+#: (key, kind, lower bound, inclusive) of every numeric setting checked before anything starts. A bad value is
+#: named with its key: it would otherwise fail deep inside a worker, or worse, run and mean nothing
+#: (env.max_steps=-1: one-step episodes; env.goal_radius=-1: a goal that can never be reached).
+NUMERIC_KEYS: tuple[tuple[str, type, float, bool], ...] = (
+    ("seed", int, 0, True),
+    ("collector.total_frames", int, 0, False),
+    ("collector.frames_per_batch", int, 0, False),
+    ("collector.num_workers", int, 1, True),
+    ("collector.envs_per_worker", int, 1, True),
+    ("collector.init_random_frames", int, 0, True),
+    ("optim.batch_size", int, 0, False),
+    ("optim.utd_ratio", float, 0, False),
+    ("optim.lr", float, 0, False),
+    ("optim.max_nonfinite_updates", int, 0, True),
+    ("replay.size", int, 0, False),
+    ("agent.gamma", float, 0, False),
+    ("agent.tau", float, 0, False),
+    ("env.max_steps", int, 1, True),
+    ("env.goal_radius", float, 0, False),
+    ("env.collision_range", float, 0, True),
+    ("env.w_max", float, 0, False),
+    ("env.range_noise_std", float, 0, True),
+    ("env.beam_dropout", float, 0, True),
+    ("env.action_delay", int, 0, True),
+    ("env.velocity_scale", float, 0, False),
+    ("eval.every_frames", int, 0, True),
+    ("eval.trials_per_target", int, 1, True),
+    ("eval.final_trials_per_target", int, 1, True),
+    ("checkpoint.every_frames", int, 0, True),
+    ("log_every_frames", int, 0, False),
+)
+
+
+def _number(cfg: DictConfig, key: str, kind: type, lo: float, inclusive: bool):
+    """The value at ``key`` as ``kind``, or a ValueError naming key and value (3.7 is no integer, 'abc' no number)."""
+    value = OmegaConf.select(cfg, key, default=None)
+    if value is None:
+        return None
+    ok_type = not isinstance(value, bool) and (
+        isinstance(value, int) or (kind is float and isinstance(value, float)))
+    if not ok_type:
+        raise ValueError(f"{key}={value!r} must be {'an integer' if kind is int else 'a number'}")
+    if not (value >= lo if inclusive else value > lo):
+        raise ValueError(f"{key}={value} is out of range: it must be {'>=' if inclusive else '>'} {lo:g}")
+    return kind(value)
+
+
 def validate_cfg(cfg: DictConfig) -> None:
-    """Fail fast, naming the key, on values that would break deep inside a run."""
+    """Fail fast, naming key and value, on settings that would break deep inside a run or make it meaningless."""
     if cfg.agent.algo not in ALGOS:
         raise ValueError(f"agent.algo={cfg.agent.algo!r} is not one of {ALGOS}")
-    checks = {
-        "collector.total_frames": int(cfg.collector.total_frames) > 0,
-        "collector.frames_per_batch": int(cfg.collector.frames_per_batch) > 0,
-        "collector.init_random_frames": int(cfg.collector.init_random_frames) >= 0,
-        "optim.batch_size": int(cfg.optim.batch_size) > 0,
-        "optim.utd_ratio": float(cfg.optim.utd_ratio) > 0,
-        "eval.every_frames": int(cfg.eval.every_frames) >= 0,
-        "eval.trials_per_target": int(cfg.eval.trials_per_target) >= 1,
-        "checkpoint.every_frames": int(cfg.checkpoint.every_frames) >= 0,
-        "log_every_frames": int(cfg.log_every_frames) > 0,
-    }
-    for key, ok in checks.items():
-        if not ok:
-            raise ValueError(f"{key}={OmegaConf.select(cfg, key)} is out of range")
+    values = {key: _number(cfg, key, kind, lo, inc) for key, kind, lo, inc in NUMERIC_KEYS}
+    for key in ("agent.gamma", "agent.tau", "env.beam_dropout"):
+        if values[key] is not None and values[key] > 1:
+            raise ValueError(f"{key}={values[key]} is out of range: it must be <= 1")
+    if values["replay.size"] < values["optim.batch_size"]:
+        raise ValueError(f"replay.size={values['replay.size']} is smaller than optim.batch_size="
+                         f"{values['optim.batch_size']}: no batch could ever be sampled")
+    robots = values["collector.num_workers"] * values["collector.envs_per_worker"]
+    if values["collector.frames_per_batch"] % robots:
+        raise ValueError(f"collector.frames_per_batch={values['collector.frames_per_batch']} must be a multiple "
+                         f"of collector.num_workers*collector.envs_per_worker={robots}")
+    threads = cfg.collector.get("learner_threads")
+    if threads is not None and threads != "auto" and (
+            isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise ValueError(f"collector.learner_threads={threads!r} must be auto, null or an integer >= 1")
     validate_replay_cfg(cfg.replay)
     if cfg.env.get("after_goal", "start") not in AFTER_GOAL:
         raise ValueError(f"env.after_goal={cfg.env.after_goal!r} is not one of {', '.join(AFTER_GOAL)}")
     if cfg.logger.backend not in ("csv", "tensorboard", "rerun", "none"):
         raise ValueError(f"logger.backend={cfg.logger.backend!r} is not one of csv, tensorboard, rerun, none")
+
+
+def preflight(cfg: DictConfig, scenario) -> None:
+    """Build one env in this process and draw training goals, before any worker starts.
+
+    A worker that fails at start-up (say, a goal region with no free space) is reported by torchrl only after
+    its timeout; the same failure here is immediate and names its cause.
+    """
+    from nav.envs.knobs import env_knobs
+    from nav.envs.sim import NavSim
+
+    knobs = env_knobs(cfg)
+    sim = NavSim(scenario, num_envs=1, seed=int(cfg.seed), **{k: v for k, v in knobs.items()})
+    try:
+        sim.sample_goals(np.tile(np.asarray(scenario.start_pose[:2]), (64, 1)))
+    except RuntimeError as e:
+        raise ValueError(str(e)) from e
 
 
 def seed_everything(seed: int) -> None:
@@ -134,11 +205,71 @@ def _eval_row(result: dict) -> dict:
     }
 
 
+class RunInterrupted(RuntimeError):
+    """SIGINT / SIGTERM stopped the run after writing ``checkpoints/last.pt``; ``exit_code`` is 128 + signal."""
+
+    def __init__(self, signame: str, exit_code: int, frames: int, run_dir: Path):
+        super().__init__(f"{signame}: stopped at {frames} frames with checkpoints/last.pt written; "
+                         f"resume with resume={run_dir}")
+        self.exit_code = exit_code
+
+
+class NonFiniteError(RuntimeError):
+    """A loss or gradient became NaN/inf more often than ``optim.max_nonfinite_updates`` allows."""
+
+
+class StopSignal:
+    """SIGINT and SIGTERM (how Slurm stops a job) ask the loop to stop after the current update; a second one
+    exits at once (exit code 128 + signal, no checkpoint). Restores the previous handlers on exit."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.received: int | None = None
+        self._previous: dict = {}
+
+    def _handle(self, signum, frame):
+        if self.received is not None:
+            os._exit(128 + signum)  # second signal: now (workers die with their parent: nav.collectors.guard)
+        self.received = signum
+        tqdm.write(f"[nav.train] {signal.Signals(signum).name}: writing checkpoints/last.pt and stopping "
+                   f"(send it again to exit at once)", file=sys.stderr)
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread
+            for s in self.SIGNALS:
+                self._previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+        return False
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.received).name if self.received is not None else ""
+
+
 def train(cfg: DictConfig, run_dir: Path) -> dict:
-    """Run (or resume) one training run; returns the final summary (also written to summary.json)."""
+    """Run (or resume) one training run; returns the final summary (also written to summary.json).
+
+    User errors (a bad setting, scenario or checkpoint) are raised as ValueError / CheckpointError before any
+    worker starts. SIGINT/SIGTERM write ``last.pt`` and raise RunInterrupted; a diverged loss raises
+    NonFiniteError naming the loss, the frame and the last good checkpoint.
+    """
     from nav.agents import make_agent, update
-    from nav.collectors import EvalAgent, env_knobs, make_collector
+    from nav.collectors import (
+        EvalAgent,
+        WorkerError,
+        env_knobs,
+        iterate,
+        make_collector,
+        update_policy_weights,
+    )
+    from nav.collectors import shutdown as shutdown_collector
     from nav.scenarios import load_scenario
+    from nav.threads import AdaptiveThreads
 
     validate_cfg(cfg)
     ckpt = None
@@ -146,11 +277,16 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         ckpt = load_checkpoint(resolve_checkpoint_path(cfg.resume, prefer=("last.pt",)))
         check_compatible(ckpt, cfg)
         run_dir = Path(ckpt["path"]).parent.parent  # keep writing into the run being resumed
-    run_dir.mkdir(parents=True, exist_ok=True)
     device = resolve_device(cfg.device)
     seed = int(cfg.seed)
-    seed_everything(seed)
     scenario = load_scenario(cfg.scenario.name)  # clear error for an unknown name / bad MJCF, before any worker starts
+    preflight(cfg, scenario)
+    total = int(cfg.collector.total_frames)
+    if ckpt is not None and int(ckpt["frames"]) >= total and (run_dir / "summary.json").exists():
+        raise CheckpointError(f"run {run_dir} already reached total_frames={total} (at {ckpt['frames']}) and has "
+                              f"its summary.json; nothing to resume")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    seed_everything(seed)
 
     agent = make_agent(cfg, Bounded(-1.0, 1.0, shape=(2,)), device=device)
     rb = make_replay_buffer(cfg.replay, batch_size=int(cfg.optim.batch_size), device=str(device))
@@ -159,9 +295,13 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     frames = updates = 0
     last_eval: dict | None = None
     if ckpt is not None:
-        agent.loss_module.load_state_dict(ckpt["state"]["loss"])
-        for name, opt in agent.optimizers.items():
-            opt.load_state_dict(ckpt["state"]["optim"][name])
+        try:
+            agent.loss_module.load_state_dict(ckpt["state"]["loss"])
+            for name, opt in agent.optimizers.items():
+                opt.load_state_dict(ckpt["state"]["optim"][name])
+        except (RuntimeError, KeyError, ValueError) as e:
+            raise CheckpointError(f"checkpoint {ckpt['path']} does not fit agent {cfg.agent.name} as configured "
+                                  f"now: {e}") from e
         if ckpt.get("replay") is not None:
             rb.load_state_dict(ckpt["replay"])
         stats.load_state_dict(ckpt["episodes"])
@@ -169,17 +309,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         last_eval = ckpt.get("last_eval")
         set_rng_state(ckpt["rng"])
 
-    total = int(cfg.collector.total_frames)
-    if frames >= total:
-        raise CheckpointError(f"run {run_dir} already reached total_frames={total} (at {frames}); nothing to resume")
     c = cfg.collector
-    init_random = max(int(c.init_random_frames) - frames, 0)
-    # Collection stays on CPU: with a CUDA learner the workers get a CPU copy, refreshed after each train phase.
-    collect_policy = agent.policy_explore if device.type == "cpu" else copy.deepcopy(agent.policy_explore).to("cpu")
-    collector = make_collector(
-        OmegaConf.merge(cfg, {"collector": {"init_random_frames": init_random}}),
-        collect_policy, total_frames=total - frames, seed=seed + frames,
-    )
     metrics_csv = MetricsCSV(run_dir / "metrics.csv", resume_frames=frames if ckpt else None)
     logger = make_logger(cfg.logger.backend, run_dir, exp_name=f"{cfg.agent.name}_{cfg.scenario.name}")
     if logger is not None and ckpt is None:
@@ -189,6 +319,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     evaluator = EvalAgent(agent.policy_eval, scenario, cfg.eval.trials_per_target, seed, knobs,
                           background=bool(cfg.eval.background), on_result=eval_results.append,
                           record=getattr(logger, "recording", None))
+    last_path = run_dir / "checkpoints" / "last.pt"
 
     def checkpoint(name: str, with_replay: bool) -> None:
         atomic_save(
@@ -209,93 +340,132 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     next_ckpt = _next_multiple(frames, every_ckpt)
     next_log = _next_multiple(frames, every_log)
     utd, batch_size = float(cfg.optim.utd_ratio), int(cfg.optim.batch_size)
+    max_bad = int(cfg.optim.get("max_nonfinite_updates", 0) or 0)
     learn_from = max(int(c.init_random_frames), batch_size)
-    acc, acc_n = None, 0
+    acc, acc_n, nonfinite = None, 0, 0
     t_collect = t_train = 0.0
     t_start = time.perf_counter()
     frames0, updates0 = frames, updates
-    pbar = tqdm(total=total, initial=frames, disable=not cfg.progress, unit="frame", dynamic_ncols=True,
-                desc=f"{cfg.agent.name}/{cfg.scenario.name}")
-    it = iter(collector)
-    try:
-        while True:
-            t0 = time.perf_counter()
+    stop = StopSignal()
+    if frames < total:
+        init_random = max(int(c.init_random_frames) - frames, 0)
+        # Collection stays on CPU: with a CUDA learner the workers get a CPU copy, refreshed after each train phase
+        collect_policy = (agent.policy_explore if device.type == "cpu"
+                          else copy.deepcopy(agent.policy_explore).to("cpu"))
+        collector = make_collector(
+            OmegaConf.merge(cfg, {"collector": {"init_random_frames": init_random}}),
+            collect_policy, total_frames=total - frames, seed=seed + frames,
+        )
+        pbar = tqdm(total=total, initial=frames, disable=not cfg.progress, unit="frame", dynamic_ncols=True,
+                    desc=f"{cfg.agent.name}/{cfg.scenario.name}")
+        it = iterate(collector)  # a dead worker raises WorkerError within ~1 s (nav.collectors.guard)
+        threads = AdaptiveThreads() if c.get("learner_threads") == "auto" else None
+        with stop:
             try:
-                batch = next(it)
-            except StopIteration:
-                break
-            except RuntimeError as e:
-                if "process failed" in str(e) or "worker" in str(e).lower():
-                    checkpoint("last.pt", with_replay=bool(cfg.checkpoint.save_replay))  # nothing is lost
-                    raise RuntimeError(
-                        f"a collector worker died; the run stops at {frames} frames with checkpoints/last.pt "
-                        f"saved (continue with resume={run_dir}): {e}"
-                    ) from e
-                raise
-            t1 = time.perf_counter()
-            t_collect += t1 - t0
-            n = batch.numel()
-            frames += n
-            writer.extend(batch)
-            stats.add(batch)
+                while stop.received is None:
+                    t0 = time.perf_counter()
+                    try:
+                        batch = next(it)
+                    except StopIteration:
+                        break
+                    except WorkerError as e:
+                        if stop.received is not None:
+                            break  # a scheduler may signal the workers too: the batch in flight is abandoned
+                        checkpoint("last.pt", with_replay=bool(cfg.checkpoint.save_replay))  # nothing is lost
+                        raise RuntimeError(
+                            f"a collector worker died; the run stops at {frames} frames with "
+                            f"checkpoints/last.pt saved (continue with resume={run_dir}): {e}"
+                        ) from e
+                    t1 = time.perf_counter()
+                    t_collect += t1 - t0
+                    n = batch.numel()
+                    frames += n
+                    writer.extend(batch)
+                    stats.add(batch)
 
-            if frames >= learn_from and len(rb) >= batch_size:
-                beta = anneal_beta(rb, cfg.replay, frames, total)
-                for _ in range(max(int(round(utd * n)), 1)):
-                    sample = rb.sample()
-                    m = update(agent, sample)
-                    if cfg.replay.prioritized:
-                        rb.update_tensordict_priority(sample)
-                    acc = m if acc is None else acc + m
-                    acc_n += 1
-                    updates += 1
-                if collect_policy is not agent.policy_explore:
-                    TensorDict.from_module(collect_policy).data.update_(
-                        TensorDict.from_module(agent.policy_explore).data.to("cpu"))
-                collector.update_policy_weights_()
-            t_train += time.perf_counter() - t1
-            pbar.update(n)
+                    if frames >= learn_from and len(rb) >= batch_size:
+                        beta = anneal_beta(rb, cfg.replay, frames, total)
+                        for _ in range(max(int(round(utd * n)), 1)):
+                            sample = rb.sample()
+                            m = update(agent, sample)
+                            if not bool(m.get("finite", True)):
+                                nonfinite += 1
+                                bad = [k for k, v in m.items() if k.startswith("loss_") and not torch.isfinite(v)]
+                                metrics_csv.write({"frames": frames, "updates": updates, "nonfinite_updates": nonfinite,
+                                                   **{k: float(v) for k, v in m.items() if k != "finite"}})
+                                if nonfinite > max_bad:
+                                    raise NonFiniteError(
+                                        f"non-finite {', '.join(bad) or 'gradient'} at frame {frames} (update "
+                                        f"{updates}); the bad step was not applied. Last good checkpoint: "
+                                        f"{last_path if last_path.exists() else 'none yet'}. Lower optim.lr, "
+                                        f"or set optim.max_nonfinite_updates to skip bad batches")
+                                tqdm.write(f"[nav.train] skipped a non-finite update at frame {frames} "
+                                           f"({nonfinite}/{max_bad} allowed)", file=sys.stderr)
+                                continue
+                            if cfg.replay.prioritized:
+                                rb.update_tensordict_priority(sample)
+                            m = m.exclude("finite")
+                            acc = m if acc is None else acc + m
+                            acc_n += 1
+                            updates += 1
+                            if stop.received is not None:
+                                break  # finish the current update, then stop
+                        if collect_policy is not agent.policy_explore:
+                            TensorDict.from_module(collect_policy).data.update_(
+                                TensorDict.from_module(agent.policy_explore).data.to("cpu"))
+                        update_policy_weights(collector)  # polls the workers while it waits for them
+                    t_train += time.perf_counter() - t1
+                    pbar.update(n)
+                    if threads is not None:
+                        threads.tick()
 
-            if every_eval and frames >= next_eval:
-                evaluator.trigger(agent.policy_eval, frames)
-                next_eval = _next_multiple(frames, every_eval)
-            if eval_results:
-                last_eval = _eval_row(eval_results.pop())
-                eval_results.clear()
+                    if every_eval and frames >= next_eval:
+                        evaluator.trigger(agent.policy_eval, frames)  # queued if one is running (counted if dropped)
+                        next_eval = _next_multiple(frames, every_eval)
+                    if eval_results:
+                        last_eval = _eval_row(eval_results.pop())
+                        eval_results.clear()
 
-            if frames >= next_log or frames >= total:
-                elapsed = time.perf_counter() - t_start
-                row = {"frames": frames, "updates": updates, **stats.row(), **(last_eval or {}),
-                       "buffer_size": len(rb), "sps": (frames - frames0) / max(elapsed, 1e-9),
-                       "updates_per_s": (updates - updates0) / max(t_train, 1e-9),
-                       "time_collect": t_collect, "time_train": t_train, "time_total": elapsed}
-                if acc_n:
-                    row.update({k: float(v) / acc_n for k, v in acc.items()})
-                    if cfg.replay.prioritized:
-                        row["beta"] = beta
-                        row["priority_mean"] = float(rb.sampler._sum_tree.query(0, len(rb)) / len(rb))
-                acc, acc_n = None, 0
-                metrics_csv.write(row)
-                if logger is not None:
-                    logger.log_metrics({k: v for k, v in row.items() if k != "frames" and _finite(v)}, step=frames)
-                pbar.set_postfix(sps=f"{row['sps']:.0f}", ups=f"{row['updates_per_s']:.1f}",
-                                 R=f"{row.get('episode_reward_ma', float('nan')):.1f}",
-                                 eval=f"{(last_eval or {}).get('eval_success', float('nan')):.0f}%")
-                next_log = _next_multiple(frames, every_log)
+                    if frames >= next_log or frames >= total:
+                        elapsed = time.perf_counter() - t_start
+                        row = {"frames": frames, "updates": updates, **stats.row(), **(last_eval or {}),
+                               "buffer_size": len(rb), "sps": (frames - frames0) / max(elapsed, 1e-9),
+                               "updates_per_s": (updates - updates0) / max(t_train, 1e-9),
+                               "time_collect": t_collect, "time_train": t_train, "time_total": elapsed,
+                               "eval_skipped": evaluator.skipped, "nonfinite_updates": nonfinite,
+                               "learner_threads": torch.get_num_threads()}
+                        if acc_n:
+                            row.update({k: float(v) / acc_n for k, v in acc.items()})
+                            if cfg.replay.prioritized:
+                                row["beta"] = beta
+                                row["priority_mean"] = float(rb.sampler._sum_tree.query(0, len(rb)) / len(rb))
+                        acc, acc_n = None, 0
+                        metrics_csv.write(row)
+                        if logger is not None:
+                            logger.log_metrics({k: v for k, v in row.items() if k != "frames" and _finite(v)},
+                                               step=frames)
+                        pbar.set_postfix(sps=f"{row['sps']:.0f}", ups=f"{row['updates_per_s']:.1f}",
+                                         R=f"{row.get('episode_reward_ma', float('nan')):.1f}",
+                                         eval=f"{(last_eval or {}).get('eval_success', float('nan')):.0f}%")
+                        next_log = _next_multiple(frames, every_log)
 
-            if every_ckpt and frames >= next_ckpt and frames < total:
-                checkpoint("last.pt", with_replay=bool(cfg.checkpoint.save_replay))
-                next_ckpt = _next_multiple(frames, every_ckpt)
-    finally:
-        pbar.close()
-        collector.shutdown()
-        if evaluator.pending:
-            evaluator.wait()
+                    if every_ckpt and frames >= next_ckpt and frames < total:
+                        checkpoint("last.pt", with_replay=bool(cfg.checkpoint.save_replay))
+                        next_ckpt = _next_multiple(frames, every_ckpt)
+            finally:
+                pbar.close()
+                shutdown_collector(collector, timeout_s=5.0)  # bounded: kills what does not stop
+                if evaluator.pending:
+                    evaluator.wait()
+            checkpoint("last.pt", with_replay=bool(cfg.checkpoint.save_replay))
+            if stop.received is not None:
+                metrics_csv.close()
+                raise RunInterrupted(stop.name, 128 + stop.received, frames, run_dir)
+            checkpoint("final.pt", with_replay=False)
 
-    checkpoint("last.pt", with_replay=bool(cfg.checkpoint.save_replay))
-    checkpoint("final.pt", with_replay=False)
-    # Final evaluation: the paper protocol (4 targets x final_trials_per_target), synchronously.
-    from nav.evaluate import evaluate_policy
+    # Final evaluation: the paper protocol (4 targets x final_trials_per_target), synchronously. A run resumed
+    # after its last checkpoint (interrupted during this evaluation) comes straight here.
+    from nav.protocol import evaluate_policy
 
     _, final = evaluate_policy(
         agent.policy_eval, scenario, trials_per_target=int(cfg.eval.final_trials_per_target), seed=seed,
@@ -332,13 +502,24 @@ def _finite(v) -> bool:
     return isinstance(v, int | float) and math.isfinite(v)
 
 
-@hydra.main(version_base="1.3", config_path="../configs", config_name="train")
+@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="train")
 def main(cfg: DictConfig) -> float:
+    """Hydra entry point. Exit codes: 0 done, 2 a user error (one line, no traceback; ``--debug`` shows it),
+    128 + signal when SIGINT/SIGTERM stopped the run (resumable), 1 anything else (with its traceback)."""
     from hydra.core.hydra_config import HydraConfig
 
-    summary = train(cfg, Path(HydraConfig.get().runtime.output_dir))
+    with user_errors("nav.train"):
+        try:
+            summary = train(cfg, Path(HydraConfig.get().runtime.output_dir))
+        except RunInterrupted as e:
+            print(f"nav.train: {e}", file=sys.stderr)
+            sys.exit(e.exit_code)
+        except NonFiniteError as e:
+            print(f"nav.train: error: {e}", file=sys.stderr)
+            sys.exit(1)
     return summary["final_eval"].get("success", float("nan"))
 
 
 if __name__ == "__main__":
+    pop_debug_flag()
     main()

@@ -1,5 +1,6 @@
-"""nav.evaluate (SPEC §6): seeded determinism, trial bookkeeping, checkpoint loading and its errors,
-the CLI's outputs and the rerun recording (``rerun rrd verify`` / ``rerun rrd print``)."""
+"""nav.protocol and the nav.evaluate CLI (SPEC §6): seeded determinism, lidar noise and its record, trial
+bookkeeping, checkpoint loading and its errors, the CLI's outputs and the rerun recording
+(``rerun rrd verify`` / ``rerun rrd print``)."""
 
 import json
 import pathlib
@@ -12,7 +13,8 @@ import pandas as pd
 import pytest
 import torch
 
-from nav.evaluate import evaluate_policy, load_eval_policy
+from nav.evaluate import load_eval_policy
+from nav.protocol import evaluate_policy
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -56,6 +58,47 @@ def test_noise_knob_seeded_and_makes_trials_differ():
     d, _ = evaluate_policy("bba", "s2", seed=1, trials_per_target=3, max_steps=120)
     for _, g in d.groupby("target_index"):
         assert g["steps"].nunique() == 1 and g["path_length"].nunique() == 1
+
+
+def test_paper_noise_makes_the_trials_of_a_target_differ_reproducibly():
+    """With the paper's 0.01 m lidar noise the 25 trials of one target take different paths (the BBA's sector
+    thresholds flip near obstacles), and the same eval seed repeats the evaluation exactly."""
+    a, sa = evaluate_policy("bba", "s2", trials_per_target=25, seed=4, range_noise_std=0.01, max_steps=150)
+    b, sb = evaluate_policy("bba", "s2", trials_per_target=25, seed=4, range_noise_std=0.01, max_steps=150)
+    pd.testing.assert_frame_equal(a, b)
+    np.testing.assert_array_equal(a.attrs["poses"], b.attrs["poses"])
+    assert sa["env"]["range_noise_std"] == 0.01 and sa["eval_seed"] == 4
+    differ = a.groupby("target_index")["path_length"].nunique()
+    assert (differ > 1).any(), differ
+
+
+def test_summary_records_the_envs_own_knobs(tmp_path):
+    """summary.json says which noise an evaluation had, also when no knob was passed (read from the env)."""
+    from nav.envs import make_env
+
+    _, s = evaluate_policy("bba", "s1", trials_per_target=1, seed=0, max_steps=5, out_dir=tmp_path)
+    written = json.loads((tmp_path / "summary.json").read_text())
+    assert written["env"]["range_noise_std"] == 0.0 and written["env"]["beam_dropout"] == 0.0
+    assert written["env"]["max_steps"] == 5 and written["env"]["w_range"] == [-1.0, 1.0]
+    env = make_env("s1", num_envs=4, range_noise_std=0.03, beam_dropout=0.1, max_steps=5)  # knobs only in env
+    _, s = evaluate_policy("bba", "s1", trials_per_target=1, seed=0, env=env)
+    assert s["env"]["range_noise_std"] == 0.03 and s["env"]["beam_dropout"] == 0.1
+
+
+def test_cli_bba_defaults_to_the_paper_noise(tmp_path):
+    """python -m nav.evaluate agent=bba runs with env_defaults (0.01 m lidar noise) unless env: overrides it."""
+    from omegaconf import OmegaConf
+
+    from nav.evaluate import CONFIG_FILE, run
+
+    base = OmegaConf.load(CONFIG_FILE)
+    base.pop("hydra")
+    common = {"scenario": "s2", "eval": {"trials_per_target": 2, "record": False}, "env": {"max_steps": 60}}
+    s = run(OmegaConf.merge(base, common, {"out_dir": str(tmp_path / "a")}))
+    assert s["env"]["range_noise_std"] == 0.01
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["env"]["range_noise_std"] == 0.01
+    s = run(OmegaConf.merge(base, common, {"out_dir": str(tmp_path / "b"), "env": {"range_noise_std": 0.0}}))
+    assert s["env"]["range_noise_std"] == 0.0
 
 
 def test_trial_counts_and_shares_add_up():
@@ -126,8 +169,12 @@ def cli_run(agent, tmp_path_factory):
 def test_cli_checkpoint_matches_live_agent(agent, cli_run):
     out, stdout = cli_run
     last = json.loads(stdout.strip().splitlines()[-1])
-    ag, _ = agent
-    live, s_live = evaluate_policy(ag.policy_eval, "s2", trials_per_target=2, seed=3)
+    ag, cfg = agent
+    from nav.envs.knobs import env_knobs
+
+    # the CLI evaluates a checkpoint with its training run's knobs (lidar noise included)
+    live, s_live = evaluate_policy(ag.policy_eval, "s2", trials_per_target=2, seed=3, **env_knobs(cfg))
+    assert last["env"] == s_live["env"] and last["env"]["range_noise_std"] == cfg.env.range_noise_std
     assert last["trials"] == 8 and last["scenario"] == "s2" and last["train_scenario"] == "s1"
     assert last["approach"] == "ddpg" and last["checkpoint"].endswith("final.pt")
     assert last["success"] == s_live["success"] and last["collision"] == s_live["collision"]

@@ -207,7 +207,7 @@ def critic_target(agent, td):
 
 @pytest.mark.parametrize("variant", ["ddpg", "sac", "pdsrl"])
 def test_target_uses_gamma_to_the_k_and_stops_at_termination(variant):
-    agent = build(variant, gamma=0.5)
+    agent = build(variant, gamma=0.5, final_layer_init=None)  # torch's init: Q' is not ~0 (the check below)
     B = 8
     td = random_batch(B)
     r = td["next", "reward"]
@@ -288,44 +288,121 @@ def test_targets_frozen_by_optimiser_and_moved_by_soft_update(variant):
     assert moved > 0
 
 
+# ----------------------------------------------------------------------------------------- PER weights
+def critic_key(out):
+    return "loss_value" if "loss_value" in out.keys() else "loss_qvalue"
+
+
+def run_loss(agent, td, weights=None, seed=1):
+    """The loss outputs on a copy of ``td`` (with "priority_weight" = ``weights`` if given) and that copy;
+    the same seed each call, so stochastic actors draw the same a ~ pi and a' ~ pi(.|s')."""
+    x = td.clone()
+    if weights is not None:
+        x["priority_weight"] = weights
+    torch.manual_seed(seed)
+    if hasattr(agent.loss_module, "mean_std"):  # DSAC-T's sigma-bar: start every call from the same state
+        agent.loss_module.mean_std.fill_(-1.0)
+    return agent.loss_module(x), x
+
+
+def per_sample_critic_loss(agent, td, seed=1):
+    """l_i [B] of the critic loss, computed outside the loss's reduction (same random draws as ``run_loss``)."""
+    loss = agent.loss_module
+    x = td.clone()
+    torch.manual_seed(seed)
+    sa = x.select("observation", "action").clone()
+    if agent.algo == "ddpg":  # (Q(s, a) - y)^2, loss_function l2
+        y = loss.value_estimator.value_estimate(x.clone(), target_params=loss._cached_target_params).squeeze(-1)
+        with loss.value_network_params.to_module(loss.value_network):
+            q = loss.value_network(sa)["state_action_value"].squeeze(-1)
+        return (q - y).pow(2)
+    if agent.algo == "sac":  # sum over the twin critics of (Q_c(s, a) - y)^2
+        y = loss._compute_target_v2(x)
+        q = loss._vmap_qnetworkN0(sa, loss.qvalue_network_params)["state_action_value"].squeeze(-1)
+        return (q - y).pow(2).sum(0)
+    if agent.algo == "pddrl":  # cross-entropy of the projected target
+        m = loss.target_distribution(x)
+        return -(m * loss._logits(sa, None, loss.value_network_params, False).log_softmax(-1)).sum(-1)
+    if loss.variant == "quantile":  # quantile Huber, summed over the twin critics
+        y = loss.quantile_target(x)
+        z = loss._critic_out(sa, loss.qvalue_network_params)
+        return quantile_huber_loss(z, y.unsqueeze(0), loss.taus, loss.kappa).sum(0)
+    # DSAC-T's surrogate (signed, see nav.losses.dsac): its per-sample values via reduction="none"
+    loss.mean_std.fill_(-1.0)
+    loss.reduction = "none"
+    try:
+        per, _ = loss.qvalue_v2_loss(x)
+    finally:
+        loss.reduction = "mean"
+    return per
+
+
 @pytest.mark.parametrize("variant", list(VARIANTS))
-def test_priority_weight_changes_loss_and_td_error_is_per_sample(variant):
+def test_uniform_priority_weights_give_the_unweighted_losses(variant):
+    """All weights equal (0.3): w / max(w) = 1, so every loss is the unweighted one (uniform replay)."""
     torch.manual_seed(0)
     agent = build(variant)
     B = 16
     td = random_batch(B, steps=torch.randint(1, 6, (B, 1)))
+    out_none, _ = run_loss(agent, td)
+    out_flat, _ = run_loss(agent, td, torch.full((B,), 0.3))
+    keys = [k for k in out_none.keys() if k.startswith("loss_")]
+    assert len(keys) == (3 if agent.algo in ("sac", "pdsrl") else 2)
+    for k in keys:
+        torch.testing.assert_close(out_flat[k], out_none[k], msg=k)
 
-    def run(weights):
-        x = td.clone()
-        if weights is not None:
-            x["priority_weight"] = weights
-        torch.manual_seed(1)
-        if hasattr(agent.loss_module, "mean_std"):
-            agent.loss_module.mean_std.fill_(float("nan"))
-        out = agent.loss_module(x)
-        return out, x
 
-    out_none, x = run(None)
-    out_ones, _ = run(torch.ones(B))
-    w = torch.rand(B) ** 3
-    out_w, _ = run(w)
-    vkey = "loss_value" if "loss_value" in out_none.keys() else "loss_qvalue"
-    torch.testing.assert_close(out_ones[vkey], out_none[vkey])
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_skewed_priority_weights_change_only_the_critic_loss(variant):
+    """Schaul et al. 2016 Alg. 1 / D4PG Alg. 1: the importance weights correct the critic's TD loss only;
+    loss_actor (with its pre-tanh penalty, 1e-3 for pddrl) and loss_alpha are the unweighted means."""
+    torch.manual_seed(0)
+    agent = build(variant)
+    B = 16
+    td = random_batch(B, steps=torch.randint(1, 6, (B, 1)))
+    out_none, x = run_loss(agent, td)
+    out_w, _ = run_loss(agent, td, torch.rand(B) ** 3 + 0.01)
+    vkey = critic_key(out_none)
     assert not torch.allclose(out_w[vkey], out_none[vkey])
-    assert not torch.allclose(out_w["loss_actor"], out_none["loss_actor"])
+    for k in ("loss_actor", "loss_alpha"):
+        if k in out_none.keys():
+            torch.testing.assert_close(out_w[k], out_none[k], rtol=0, atol=0, msg=k)
     td_error = x["td_error"]
     assert td_error.shape == (B,)
     assert torch.isfinite(td_error).all() and (td_error >= 0).all()
     assert not td_error.requires_grad
 
 
-@pytest.mark.parametrize("variant", ["ddpg", "pddrl"])
-def test_preact_penalty_is_weighted_l2_of_pre_tanh_output(variant):
-    """preact_l2 adds exactly c * weighted-mean ||x||^2 of the actor's pre-tanh output to loss_actor, nothing else,
-    and its gradient pulls a saturated pre-activation back (the tanh gradient alone has vanished there)."""
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_critic_loss_is_mean_of_max_normalised_weights_times_per_sample_loss(variant):
+    """loss_value = mean_i(w_i / max_j w_j * l_i) (Schaul et al. 2016 Alg. 1 line 10), not torchrl's
+    self-normalised sum(w l) / sum(w); l_i recomputed here from the targets and the critic."""
     torch.manual_seed(0)
-    c = 0.01
-    agent, plain = build(variant, preact_l2=c), build(variant, preact_l2=0.0)
+    agent = build(variant)
+    B = 16
+    td = random_batch(B, steps=torch.randint(1, 6, (B, 1)))
+    w = torch.rand(B) ** 3 + 0.01
+    out_w, _ = run_loss(agent, td, w)
+    with torch.no_grad():
+        per = per_sample_critic_loss(agent, td)
+    assert per.shape == (B,)
+    expected = (w / w.max() * per).mean()
+    torch.testing.assert_close(out_w[critic_key(out_w)].detach(), expected, rtol=1e-5, atol=1e-6)
+    assert not torch.allclose((w * per).sum() / w.sum(), expected, rtol=1e-3)  # the two formulas differ here
+    # the weights' overall scale does not matter (torchrl's sampler divides by the buffer's min priority)
+    out_10w, _ = run_loss(agent, td, 10.0 * w)
+    torch.testing.assert_close(out_10w[critic_key(out_w)], out_w[critic_key(out_w)])
+
+
+@pytest.mark.parametrize("variant", ["ddpg", "pddrl"])
+def test_preact_penalty_is_unweighted_l2_of_pre_tanh_output(variant):
+    """preact_l2 adds exactly c * mean ||x||^2 of the actor's pre-tanh output to loss_actor (unweighted even with
+    PER weights in the batch: an actor term), nothing else, and its gradient pulls a saturated pre-activation
+    back (the tanh gradient alone has vanished there)."""
+    torch.manual_seed(0)
+    c = 1.0  # large enough that the penalty is well above float32 rounding of loss_actor (~90 for pddrl)
+    # torch's init: x is not ~0, so a weighted penalty would differ measurably from the unweighted one
+    agent, plain = build(variant, preact_l2=c, final_layer_init=None), build(variant, preact_l2=0.0)
     plain.loss_module.load_state_dict(agent.loss_module.state_dict())
     w = torch.rand(16) + 0.5
     td = random_batch(16, steps=torch.randint(1, 6, (16, 1)), weights=w)
@@ -333,8 +410,9 @@ def test_preact_penalty_is_weighted_l2_of_pre_tanh_output(variant):
     loss = agent.loss_module
     with loss.actor_network_params.to_module(loss.actor_network):
         pre = loss.actor_network.module.preactivation(td["observation"])
-    expect = c * (pre.pow(2).sum(-1) * w).sum() / w.sum()
-    assert torch.allclose(with_pen["loss_actor"] - without["loss_actor"], expect, rtol=1e-4, atol=1e-6)
+    expect = c * pre.pow(2).sum(-1).mean()
+    assert not torch.allclose(c * (pre.pow(2).sum(-1) * w).sum() / w.sum(), expect, rtol=1e-3)
+    assert torch.allclose(with_pen["loss_actor"] - without["loss_actor"], expect, rtol=1e-3, atol=1e-6)
     assert torch.equal(with_pen["loss_value"], without["loss_value"])
     # a saturated actor (huge last-layer bias): -Q has ~no gradient on that bias, the penalty has a large one
     bias_grad = {}

@@ -1,6 +1,8 @@
-"""Networks, exploration and evaluation modes (SPEC §4; paper §III-C)."""
+"""Networks, final-layer init, exploration and evaluation modes (SPEC §4; paper §III-C; Lillicrap et al. 2016)."""
 
 from __future__ import annotations
+
+import math
 
 import pytest
 import torch
@@ -9,10 +11,18 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MLP
 
 from nav.agents import make_agent
 from nav.exploration import make_ou_module
-from nav.models import GaussianActorNet, make_quantile_critic, quantile_fractions
+from nav.models import (
+    DeterministicActorNet,
+    GaussianActorNet,
+    last_linear,
+    make_critic,
+    make_quantile_critic,
+    quantile_fractions,
+)
 
 
 def spec(batch=()):
@@ -160,3 +170,133 @@ def test_policies_share_weights_with_the_loss(algo):
     assert not torch.allclose(before, after)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         torch.testing.assert_close(agent.policy_explore(td.clone())["action"], after)
+
+
+# ------------------------------------------------------------------------------ final-layer initialisation
+B3 = 3e-3  # the authors' final_layer_init (Lillicrap et al. 2016, §7)
+
+
+HEADS = {
+    "deterministic_actor": lambda fli: DeterministicActorNet(26, 2, [32, 32], final_layer_init=fli),
+    "tanh_gaussian_actor": lambda fli: GaussianActorNet(26, 2, [32, 32], final_layer_init=fli),
+    "scalar_critic": lambda fli: make_critic(26, 2, [32, 32], 1, final_layer_init=fli),
+    "categorical_critic": lambda fli: make_critic(26, 2, [32, 32], 51, final_layer_init=fli),
+    "quantile_direct": lambda fli: make_quantile_critic(26, 2, [32, 32], 51, head="direct", final_layer_init=fli),
+    "quantile_cosine": lambda fli: make_quantile_critic(26, 2, [32, 32], 51, head="cosine", final_layer_init=fli),
+    "gaussian_critic": lambda fli: make_critic(26, 2, [32, 32], 2, final_layer_init=fli),  # DSAC-T (mean, std)
+}
+
+
+def built(head, fli, seed=0):
+    torch.manual_seed(seed)
+    return HEADS[head](fli)
+
+
+@pytest.mark.parametrize("head", list(HEADS))
+def test_final_layer_init_bounds_last_layer_and_keeps_hidden_default(head):
+    """Last Linear of every head ~ U(+-3e-3) (weights and bias); every other layer is what torch's default init
+    gives with the same seed (the final layer is re-drawn after the net is built)."""
+    net, ref = built(head, B3), built(head, None)
+    last, ref_last = last_linear(net), last_linear(ref)
+    for p in (last.weight, last.bias):
+        assert p.abs().max() <= B3
+        assert p.abs().max() > B3 / 10 or p.numel() < 3  # drawn from the whole interval, not zeroed
+    fan_in = last.weight.shape[1]
+    assert ref_last.weight.abs().max() > max(0.5 / fan_in**0.5, 10 * B3)  # torch's default: U(+-1/sqrt(fan_in))
+    hidden = [m for m in net.modules() if isinstance(m, nn.Linear) and m is not last]
+    ref_hidden = [m for m in ref.modules() if isinstance(m, nn.Linear) and m is not ref_last]
+    assert hidden and len(hidden) == len(ref_hidden)
+    for m, r in zip(hidden, ref_hidden, strict=True):
+        assert torch.equal(m.weight, r.weight) and torch.equal(m.bias, r.bias)
+
+
+@pytest.mark.parametrize("fli", [None, 0.0])
+def test_final_layer_init_null_keeps_torch_default(fli):
+    """null / 0 = today's init: the same parameters as the plain torchrl MLP built with the same seed."""
+    torch.manual_seed(0)
+    ref = MLP(in_features=26, out_features=2, num_cells=[32, 32], activation_class=nn.ReLU)
+    torch.manual_seed(0)
+    net = DeterministicActorNet(26, 2, [32, 32], final_layer_init=fli).net
+    for a, b in zip(net.parameters(), ref.parameters(), strict=True):
+        assert torch.equal(a, b)
+    torch.manual_seed(0)
+    ref = MLP(in_features=28, out_features=51, num_cells=[32, 32], activation_class=nn.ReLU)
+    torch.manual_seed(0)
+    critic = make_critic(26, 2, [32, 32], 51, final_layer_init=fli)
+    for a, b in zip(critic.parameters(), ref.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+def last_weight_and_bias(params):
+    w = [v for k, v in params.items(True, True) if k[-1] == "weight"][-1]
+    b = [v for k, v in params.items(True, True) if k[-1] == "bias"][-1]
+    hidden = [v for k, v in params.items(True, True) if k[-1] == "weight"][:-1]
+    return w, b, hidden
+
+
+@pytest.mark.parametrize(
+    ("algo", "extra"),
+    [("ddpg", {}), ("sac", {}), ("pddrl", {}), ("pdsrl", {}), ("pdsrl", {"head": "cosine"}),
+     ("pdsrl", {"variant": "gaussian"})],
+)
+def test_make_agent_applies_final_layer_init_from_config(algo, extra):
+    """cfg.agent.final_layer_init (3e-3 in configs/agent/*.yaml) reaches every actor and critic, the twin
+    critics and the target copies included; null gives torch's default init."""
+    cfg = load_cfg(algo, hidden=[64, 64], **extra)
+    assert cfg.agent.final_layer_init == pytest.approx(B3)
+    for fli in (B3, None):
+        torch.manual_seed(0)
+        cfg.agent.final_layer_init = fli
+        loss = make_agent(cfg, spec()).loss_module
+        critic = "value_network" if algo in ("ddpg", "pddrl") else "qvalue_network"
+        groups = [loss.actor_network_params, getattr(loss, f"{critic}_params"),
+                  getattr(loss, f"target_{critic}_params")]
+        if algo in ("ddpg", "pddrl"):
+            groups.append(loss.target_actor_network_params)
+        for params in groups:
+            w, b, hidden = last_weight_and_bias(params)
+            assert hidden and all(h.abs().max() > 10 * B3 for h in hidden)  # hidden layers: default init
+            if fli:
+                assert w.abs().max() <= B3 and b.abs().max() <= B3
+            else:
+                assert w.abs().max() > 10 * B3
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "pddrl", "sac"])
+def test_fresh_actor_outputs_near_zero(algo):
+    """With the final-layer init the paper-size actor (3 x 256) starts at a ~ 0: tanh far from saturation."""
+    obs = obs_td(256)
+    torch.manual_seed(0)
+    agent = make_agent(load_cfg(algo), spec())
+    assert agent.policy_eval(obs.clone())["action"].abs().max() < 0.05
+    torch.manual_seed(0)
+    default = make_agent(load_cfg(algo, final_layer_init=None), spec())
+    assert default.policy_eval(obs.clone())["action"].abs().max() > 0.05  # the bound above is not trivial
+
+
+def test_squashed_mean_eval_action_is_the_expected_tanh_action():
+    """eval_action=mean returns E[tanh(u)], u ~ N(loc, std^2) (Gauss-Hermite); median returns tanh(loc). On a wide,
+    saturating policy with loc ~ 0 they differ: the median is ~0, the mean follows the mass of the samples."""
+    from nav.models import GaussianActorNet, TanhMean
+
+    torch.manual_seed(0)
+    net = GaussianActorNet(26, 2, [32], log_std_min=-5.0, log_std_max=2.0)
+    obs = torch.randn(64, 26)
+    loc, std = net(obs)
+    u = loc + std * torch.randn(200_000, *loc.shape)
+    mc = torch.tanh(u).mean(0)
+    mean = TanhMean(net, "mean")(obs)
+    assert torch.allclose(mean, mc, atol=8e-3)  # Monte Carlo error of 200k samples, max over 128 entries
+    assert (torch.tanh(loc) - mc).abs().max() > 0.1  # where the median is far off
+    assert torch.equal(TanhMean(net, "median")(obs), torch.tanh(loc))
+
+    class Wide(torch.nn.Module):  # loc 0.3, std 3: samples pile up at +-1, P(u > 0) = 0.54
+        def forward(self, o):
+            return torch.full((len(o), 2), 0.3), torch.full((len(o), 2), 3.0)
+
+    wide_mean, wide_median = TanhMean(Wide(), "mean")(obs[:1]), TanhMean(Wide(), "median")(obs[:1])
+    assert wide_median[0, 0].item() == pytest.approx(math.tanh(0.3), abs=1e-6)
+    ref = torch.tanh(0.3 + 3.0 * torch.randn(400_000)).mean()
+    assert wide_mean[0, 0].item() == pytest.approx(ref.item(), abs=5e-3)
+    with pytest.raises(ValueError, match="eval_action='mode'"):
+        TanhMean(net, "mode")

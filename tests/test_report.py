@@ -1,4 +1,4 @@
-"""nav.report on a small fake sweep built through the real writers (nav.evaluate.write_results and a
+"""nav.report on a small fake sweep built through the real writers (nav.protocol.write_results and a
 real BBA evaluation): table cells, CIs, paired comparisons, Table II and non-empty PNGs."""
 
 import json
@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nav.evaluate import evaluate_policy, make_trials_frame, summarize, write_results
+from nav.protocol import evaluate_policy, make_trials_frame, summarize, write_results
 from nav.report import main as report_main
 from nav.report import make_report
 
@@ -91,6 +91,7 @@ def test_table2_and_comparisons(sweep):
     _, out, _ = sweep
     md = (out / "table2.md").read_text()
     assert "| PDSRL-P | 4 x 1 | 75.0 (100) | 25.0 (0) |" in md
+    assert "| S1 | S2 | PDSRL-P | 4 x 1 | 100.0 |" in (out / "transfer.md").read_text()  # trained S1, run on S2
     comp = pd.read_csv(out / "comparisons.csv")
     r = comp[(comp["first"] == "pddrl") & (comp["second"] == "ddpg")].iloc[0]
     assert r.unit == "seed" and r.n == 2
@@ -123,35 +124,61 @@ def test_cli_and_errors(sweep, tmp_path, capsys):
         make_report([tmp_path / "r"], tmp_path / "r2")
 
 
-def test_paper_dry_run_commands_compose(tmp_path, capsys):
-    """python -m nav.paper --dry-run: the whole sweep as commands whose overrides the real configs accept."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
+ARENA_XML = """<mujoco model="my_arena">
+  <compiler angle="degree"/>
+  <include file="{robot}"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="3 3 0.1" contype="0" conaffinity="0"/>
+    <geom name="wall_north" type="box" pos="0 1.425 0.2" size="1.5 0.075 0.2" rgba="0.6 0.6 0.65 1"/>
+    <geom name="wall_south" type="box" pos="0 -1.425 0.2" size="1.5 0.075 0.2" rgba="0.6 0.6 0.65 1"/>
+    <geom name="wall_east" type="box" pos="1.425 0 0.2" size="0.075 1.5 0.2" rgba="0.6 0.6 0.65 1"/>
+    <geom name="wall_west" type="box" pos="-1.425 0 0.2" size="0.075 1.5 0.2" rgba="0.6 0.6 0.65 1"/>
+    <geom name="post" type="cylinder" pos="0.7 0.7 0.2" size="0.15 0.2" rgba="0.5 0.5 0.5 1"/>
+  </worldbody>
+</mujoco>
+"""
+ARENA_YAML = """start_pose: [0.0, 0.0, 0.0]
+targets: [[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 0.2]]
+goal_region: [-1.15, 1.15, -1.15, 1.15]
+"""
 
-    from nav.evaluate import CONFIG_FILE
-    from nav.paper import main as paper_main
 
-    assert paper_main(["--dry-run", "--out", str(tmp_path)]) == 0
-    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln and not ln.startswith("#")]
-    train = [ln for ln in lines if " nav.train " in ln]
-    evals = [ln for ln in lines if " nav.evaluate " in ln]
-    assert len(train) == 8 * 4 * 3
-    assert len(evals) == 8 * 4 * 3 + 8 * 3 + 5 * 3  # + Table II (S3 models on extra) + BBA on S1-S4, extra
-    assert sum("scenario=extra" in e and "checkpoint=" in e and "eval.trials_per_target=3" in e for e in evals) == 24
-    assert f"hydra.run.dir={tmp_path}/train/pdsrl_p/s3/seed2" in " ".join(train)
-    assert lines[-1].endswith(f"nav.report {tmp_path} --out {tmp_path}/report")
-    # every override of a --quick training command exists in the lead's train config
-    from nav.paper import build_steps
+def test_report_on_a_users_own_arena(tmp_path):
+    """python -m nav.evaluate agent=bba scenario=/path/my_arena.xml, then nav.report: a Table I row and a
+    trajectory figure for the arena (Table I used to assume the paper's scenarios: KeyError 'success_mean')."""
+    from nav.scenarios import ROBOT_XML
 
-    (cmd, _), *_ = build_steps(tmp_path, ["sac_p"], ["s2"], [0], quick=True)[0]
-    overrides = [a for a in cmd[3:] if not a.startswith("hydra.")]
-    with initialize_config_dir(str(CONFIGS), version_base=None):
-        cfg = compose("train", overrides=overrides)
-    assert cfg.agent.name == "sac_p" and cfg.replay.prioritized and int(cfg.scenario.total_frames) == 2000
-    # and every evaluation override exists in configs/evaluate.yaml
-    base = OmegaConf.load(CONFIG_FILE)
-    _, ev, _ = build_steps(tmp_path, ["sac_p"], ["s3"], [0])
-    for cmd, _ in ev:
-        for a in cmd[3:]:
-            key = a.split("=", 1)[0]
-            assert OmegaConf.select(base, key, default="MISSING") != "MISSING", key
+    xml = tmp_path / "arenas" / "My_Arena.xml"
+    xml.parent.mkdir()
+    xml.write_text(ARENA_XML.format(robot=ROBOT_XML))
+    xml.with_suffix(".yaml").write_text(ARENA_YAML)
+    root = tmp_path / "X"
+    _, s = evaluate_policy("bba", str(xml), trials_per_target=1, seed=0, out_dir=root / "bba",
+                           meta={"agent": "bba", "approach": "bba", "train_scenario": None})
+    # a model trained on the arena (its config names the MJCF path) and one trained on S1, both run there
+    fake_eval(root, "pdsrl", "My_Arena", 0, [1, 1, 2, 1], train_scenario=str(xml))
+    fake_eval(root, "ddpg", "My_Arena", 0, [1, 2, 2, 2], train_scenario="s1")
+    written = make_report([root], tmp_path / "report")
+    wide = pd.read_csv(tmp_path / "report" / "table1.csv", index_col=0)
+    assert list(wide.index) == ["s1", "s2", "s3", "s4", "my_arena"]
+    assert wide.loc["my_arena", "BBA"] == pytest.approx(s["success"])
+    assert wide.loc["my_arena", "PDSRL"] == pytest.approx(75.0)  # trained there: a Table I cell
+    assert np.isnan(wide.loc["my_arena", "DDPG"]) and np.isnan(wide.loc["s1", "BBA"])
+    assert "| MY_ARENA | " in (tmp_path / "report" / "table1.md").read_text()
+    assert "| S1 | MY_ARENA | DDPG | 4 x 1 | 25.0 |" in (tmp_path / "report" / "transfer.md").read_text()
+    fig = written["fig5_my_arena"]
+    assert fig.is_file() and fig.stat().st_size > 5000
+
+
+def test_report_with_only_a_users_arena_through_the_cli(tmp_path, capsys):
+    """The reported crash: ``python -m nav.report X`` with nothing but one arena evaluation in X."""
+    from nav.scenarios import ROBOT_XML
+
+    xml = tmp_path / "my_arena.xml"
+    xml.write_text(ARENA_XML.format(robot=ROBOT_XML))
+    xml.with_suffix(".yaml").write_text(ARENA_YAML)
+    evaluate_policy("bba", str(xml), trials_per_target=1, seed=0, out_dir=tmp_path / "X", max_steps=100)
+    report_main([str(tmp_path / "X")])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert pathlib.Path(out["fig5_my_arena"]).is_file()
+    assert "| MY_ARENA |" in pathlib.Path(out["table1_md"]).read_text()

@@ -54,7 +54,8 @@ def test_spec_obstacle_geometry():
     assert s1.start_pose == (0.0, 0.0, 0.0) and s2.start_pose == (0.0, 0.0, 0.0)
     np.testing.assert_allclose(s1.targets, [(-1.5, -1.5), (1.5, -1.5), (-1.5, 1.5), (1.5, 1.5)])
     cyl = sorted((o.x, o.y, o.size[0]) for o in s2.obstacles if o.kind == "cylinder")
-    assert cyl == pytest.approx(sorted((sx * 0.6, sy * 0.6, 0.25) for sx in (-1, 1) for sy in (-1, 1)))
+    want = sorted((sx * 0.6, sy * 0.6, 0.25) for sx in (-1, 1) for sy in (-1, 1))
+    np.testing.assert_allclose(np.asarray(cyl), np.asarray(want), atol=1e-6)  # pytest 9: approx is flat-only
     for name, boxes in SPEC_BOXES.items():
         s = load_scenario(name)
         assert s.start_pose == pytest.approx((0.5, -0.5, -math.pi / 4))

@@ -6,8 +6,9 @@ hidden: [256, 256, 256]    # hidden layers of actor and critic, ReLU (paper §II
 gamma: 0.99                # discount (authors' code)
 n_steps: 1                 # n-step return length used by the replay's NStepTransform
 tau: 0.001                 # soft target update rate, applied after every update (authors' code)
+final_layer_init: 3.0e-3   # last layer of actor and critic ~ U(+-3e-3) (Lillicrap et al. 2016; authors' config); null = torch init
 delay_actor: true          # bootstrap with a target actor (standard DDPG); false = online actor (torchrl default)
-preact_l2: 0.0             # L2 on the actor's pre-tanh output (pddrl: 1e-3); 1e-3 did not stop DDPG-P saturating on S1
+preact_l2: 0.0             # L2 on the actor's pre-tanh output (off, as for pddrl: the paper and the authors have none)
 loss_function: l2          # critic regression loss: l2 | smooth_l1 | l1
 ou_theta: 0.15             # OU mean reversion (SPEC §4)
 ou_sigma: 0.3              # OU noise scale (SPEC §4)

@@ -6,8 +6,9 @@ hidden: [256, 256, 256]    # hidden layers of actor and critic, ReLU (paper §II
 gamma: 0.99                # discount (authors' code)
 n_steps: 5                 # N of the N-step return (SPEC §4); the bootstrap uses gamma^k, k = steps_to_next_obs
 tau: 0.001                 # soft target update rate, applied after every update (authors' code)
+final_layer_init: 3.0e-3   # last layer of actor and critic ~ U(+-3e-3) (Lillicrap et al. 2016; authors' config); null = torch init
 delay_actor: true          # bootstrap with a target actor (D4PG)
-preact_l2: 1.0e-3          # L2 on the actor's pre-tanh output: without it tanh saturates (S1: a = (1, 1), circles, 0 %)
+preact_l2: 0.0            # L2 on the actor's pre-tanh output (off: the paper and the authors have none; final_layer_init keeps tanh out of saturation at the start)
 num_atoms: 51              # atoms of the categorical return distribution (SPEC §4)
 v_min: -20.0               # lowest atom: the collision reward (returns lie in [-20, 200])
 v_max: 200.0               # highest atom: the goal reward

@@ -6,6 +6,7 @@ hidden: [256, 256, 256]    # hidden layers of actor and critics, ReLU (paper §I
 gamma: 0.99                # discount (authors' code)
 n_steps: 5                 # N of the N-step return (SPEC §4); the bootstrap uses gamma^k (authors used gamma: bug)
 tau: 0.001                 # soft target update rate, applied after every update (authors' code)
+final_layer_init: 3.0e-3   # last layer of actor and critic ~ U(+-3e-3) (Lillicrap et al. 2016; authors' config); null = torch init
 num_qvalue_nets: 2         # twin critics (stacked parameters)
 vmap_critics: true         # evaluate the twin critics with torch.vmap (false = torchrl pseudo-vmap loop; same speed on CPU)
 variant: quantile          # quantile (the authors' DSAC) | gaussian (Duan et al. DSAC-T)
@@ -23,3 +24,4 @@ fixed_alpha: false         # true = keep alpha at alpha_init
 min_alpha: null            # lower clamp of alpha (null = none)
 max_alpha: null            # upper clamp of alpha (null = none)
 target_entropy: -2.0       # target entropy = -dim(action) (SPEC §4)
+eval_action: median       # deterministic evaluation action: median = tanh(loc) (TanhNormal's) | mean = E[tanh(u)] (nav.models.TanhMean)

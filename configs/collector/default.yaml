@@ -4,4 +4,5 @@ frames_per_batch: 400     # frames per collector batch, over all workers (num_wo
 num_workers: 4            # worker processes (the paper's 4 parallel agents)
 envs_per_worker: 1        # robots stepped together in each worker's batched env
 init_random_frames: 1000  # uniform-random actions before the policy acts (rounded up to frames_per_batch)
-learner_threads: null     # torch threads of the learner process (null = all; the sync workers sleep while it trains)
+learner_threads: auto     # learner torch threads: auto = every core, minus those other processes keep busy (re-decided every 5 s,
+                          # nav/threads.py; a fixed all-core learner collapsed 40x beside another busy process) | N | null = all cores

@@ -9,3 +9,4 @@ eps: 1.0e-8                # Adam epsilon
 weight_decay: 0.0          # Adam L2 weight decay (actor and critic)
 grad_clip: null            # max global grad norm per optimiser (null = no clipping)
 foreach: true              # multi-tensor Adam (same maths, less Python per step; torch's default only on CUDA)
+max_nonfinite_updates: 0  # a NaN/inf loss or gradient stops the run (exit 1, naming loss and frame); N > 0 skips up to N bad batches first

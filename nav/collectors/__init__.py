@@ -8,6 +8,10 @@ and workers differ — the authors seeded only the parent process (SPEC §7).
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import re
+import threading
 from functools import partial
 
 import torch
@@ -17,24 +21,28 @@ from torchrl.envs import Compose, InitTracker, RewardSum, TransformedEnv
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from nav.collectors.evaluation import EvalAgent
+from nav.collectors.guard import (
+    WorkerError,
+    check_workers,
+    iterate,
+    shutdown,
+    shutdown_schemes,
+    update_policy_weights,
+    watch_parent,
+)
+from nav.envs.knobs import env_knobs  # re-exported: it lived here before nav.envs.knobs
 
-__all__ = ["EvalAgent", "env_knobs", "make_collector", "make_train_env"]
-
-
-def env_knobs(cfg: DictConfig) -> dict:
-    """``cfg.env`` (Hydra) -> keyword arguments of ``nav.envs.make_env``."""
-    e = cfg.env
-    return dict(
-        max_steps=int(e.max_steps),
-        goal_radius=float(e.goal_radius),
-        collision_range=float(e.collision_range),
-        w_range=(-float(e.w_max), float(e.w_max)),
-        range_noise_std=float(e.range_noise_std),
-        beam_dropout=float(e.beam_dropout),
-        action_delay=int(e.action_delay),
-        velocity_scale=float(e.velocity_scale),
-        after_goal=str(e.get("after_goal", "start")),
-    )
+__all__ = [
+    "EvalAgent",
+    "WorkerError",
+    "check_workers",
+    "env_knobs",
+    "iterate",
+    "make_collector",
+    "make_train_env",
+    "shutdown",
+    "update_policy_weights",
+]
 
 
 def make_train_env(scenario: str, num_envs: int, seed: int, knobs: dict):
@@ -50,8 +58,25 @@ def make_train_env(scenario: str, num_envs: int, seed: int, knobs: dict):
     return TransformedEnv(env, Compose(InitTracker(), RewardSum()))
 
 
-def make_collector(cfg: DictConfig, policy, total_frames: int, seed: int) -> MultiSyncCollector:
-    """``MultiSyncCollector`` over ``num_workers`` batched envs; batches come back ``[workers, robots, T]``."""
+def _worker_env(env_factory, index: int, *args):
+    """Build worker ``index``'s env with ``env_factory(*args)`` (runs in the worker). A failure is re-raised as
+    WorkerError naming the worker: torchrl re-raises a worker's start-up error in the parent without its index."""
+    try:
+        return env_factory(*args)
+    except Exception as e:
+        raise WorkerError(f"collector worker {index} could not build its env: {type(e).__name__}: {e}",
+                          worker=index) from e
+
+
+def make_collector(cfg: DictConfig, policy, total_frames: int, seed: int, env_factory=None) -> MultiSyncCollector:
+    """``MultiSyncCollector`` over ``num_workers`` batched envs; batches come back ``[workers, robots, T]``.
+
+    ``env_factory(scenario, num_envs, seed, knobs)`` builds each worker's env (default ``make_train_env``; the
+    fault tests pass faulty ones); it must be importable or cloudpickle-able, as it runs in the workers.
+    Workers die with this process (``guard.watch_parent``). A worker that fails at start-up raises
+    WorkerError here, after every worker is stopped and nothing is left that could hang the interpreter's exit.
+    Iterate the result with ``guard.iterate`` and stop it with ``guard.shutdown`` (see ``nav.collectors.guard``).
+    """
     c = cfg.collector
     workers, per_worker = int(c.num_workers), int(c.envs_per_worker)
     robots = workers * per_worker
@@ -64,19 +89,52 @@ def make_collector(cfg: DictConfig, policy, total_frames: int, seed: int) -> Mul
         )
     knobs = env_knobs(cfg)
     scenario = str(cfg.scenario.name)
-    env_fns = [partial(make_train_env, scenario, per_worker, seed + i, knobs) for i in range(workers)]
-    return MultiSyncCollector(
-        env_fns,
-        policy,
-        frames_per_batch=fpb,
-        total_frames=int(total_frames),
-        init_random_frames=int(c.init_random_frames),
-        device="cpu",
-        cat_results="stack",
-        # torchrl would leave this process max(1, threads - workers) torch threads (1 on 2 cores), but a sync
-        # collector's workers sleep while the learner trains: measured 22 -> ~35 PDSRL updates/s here
-        num_threads=torch.get_num_threads() if c.get("learner_threads") is None else int(c.learner_threads),
-        # workers keep a private copy and see new weights only at update_policy_weights_(): never a
-        # half-updated policy (SPEC §8), and runs are reproducible
-        weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
-    )
+    env_factory = make_train_env if env_factory is None else env_factory
+    env_fns = [partial(_worker_env, env_factory, i, scenario, per_worker, seed + i, knobs) for i in range(workers)]
+    # workers keep a private copy and see new weights only at update_policy_weights_(): never a
+    # half-updated policy (SPEC §8), and runs are reproducible
+    schemes = {"policy": SharedMemWeightSyncScheme(atomic=True)}
+    # the kernel's parent-death signal follows the thread that starts the workers: only use it from the main one
+    from_main = threading.current_thread() is threading.main_thread()
+    children = set(multiprocessing.active_children())
+    try:
+        return MultiSyncCollector(
+            env_fns,
+            policy,
+            frames_per_batch=fpb,
+            total_frames=int(total_frames),
+            init_random_frames=int(c.init_random_frames),
+            device="cpu",
+            cat_results="stack",
+            # torchrl would leave this process max(1, threads - workers) torch threads (1 on 2 cores), but a sync
+            # collector's workers sleep while the learner trains: measured 22 -> ~35 PDSRL updates/s here
+            # auto / null: start with every core (nav.threads.AdaptiveThreads then follows the load)
+            num_threads=(torch.get_num_threads() if c.get("learner_threads") in (None, "auto")
+                         else int(c.learner_threads)),
+            weight_sync_schemes=schemes,
+            init_fn=partial(watch_parent, os.getpid(), from_main),
+        )
+    except BaseException as e:
+        # torchrl stopped its workers on an Exception, not on KeyboardInterrupt/SystemExit: kill the ones this
+        # call started, as multiprocessing's exit handler would otherwise wait for them forever
+        for p in set(multiprocessing.active_children()) - children:
+            p.kill()
+            p.join(1.0)
+        shutdown_schemes(schemes)  # else their __del__ hangs the interpreter's exit
+        if isinstance(e, Exception) and not isinstance(e, WorkerError):
+            err = _startup_error(e)
+            if err is not None:
+                raise err from e
+        raise
+
+
+def _startup_error(e: Exception) -> WorkerError | None:
+    """torchrl's re-raise of a worker's start-up failure (``_run_processes``: the worker's exception class with
+    its traceback appended, or "Worker <i> ..." when it died or its class is unknown) as WorkerError; None for
+    an error of this process (a bad argument, an unpicklable policy)."""
+    msg = str(e)
+    m = re.match(r"Worker (\d+) ", msg)
+    if m is None and "Worker traceback:" not in msg:
+        return None
+    who = f"collector worker {m.group(1)}" if m else "a collector worker"
+    return WorkerError(f"{who} failed at start-up: {type(e).__name__}: {msg}")

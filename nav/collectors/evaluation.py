@@ -2,8 +2,14 @@
 
 Every ``eval.every_frames`` the learner hands it a snapshot of the deterministic policy; it runs the
 scenario's fixed protocol (start pose, the 4 evaluation targets, ``trials_per_target`` each) through
-``nav.evaluate.evaluate_policy`` — the same code as ``python -m nav.evaluate`` — in a background
-thread, so the learner keeps updating meanwhile.
+``nav.protocol.evaluate_policy`` — the same code as ``python -m nav.evaluate`` — in a background
+thread, so the learner keeps updating meanwhile. The protocol touches no process-wide state (torch's
+generator, thread count, exploration type: see ``nav.protocol``), so evaluating does not change what the
+learner computes (tests/test_eval_isolation.py).
+
+A trigger while an evaluation runs is queued: its snapshot is evaluated as soon as the running one ends. Only
+the latest queued snapshot is kept; one replaced by a newer trigger before it started is counted in
+``skipped`` (and warned about), so the training loop can log how many evaluations it lost.
 
 Why not ``torchrl.collectors.Evaluator``: it resets its env without inputs and reports reward
 statistics, while this protocol needs resets to given start poses/targets and per-trial outcomes
@@ -15,10 +21,13 @@ from __future__ import annotations
 
 import copy
 import threading
+import warnings
 from collections.abc import Callable
 
 import torch
 from tensordict import TensorDict
+
+from nav.protocol import evaluate_policy
 
 
 class EvalAgent:
@@ -27,6 +36,7 @@ class EvalAgent:
     def __init__(self, policy, scenario, trials_per_target: int, seed: int, env_knobs: dict,
                  background: bool = True, on_result: Callable[[dict], None] | None = None, record=None):
         self.policy = copy.deepcopy(policy).to("cpu").eval()
+        self._spare = None  # second copy, holding a queued snapshot while self.policy is being evaluated
         self.scenario = scenario
         self.trials_per_target = int(trials_per_target)
         self.seed = int(seed)
@@ -34,39 +44,66 @@ class EvalAgent:
         self.background = background
         self.on_result = on_result
         self.record = record  # an rr.RecordingStream: each evaluation draws its paths and lidar there
+        self.skipped = 0  # queued snapshots replaced by a newer one before they ran (never evaluated)
+        self._lock = threading.Lock()
+        self._busy = False  # an evaluation thread is running (or about to run the queued snapshot)
+        self._queued: int | None = None  # frames of the snapshot in self._spare, waiting for the running one
         self._thread: threading.Thread | None = None
         self._result: dict | None = None
         self._error: BaseException | None = None
 
     @property
     def pending(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        """An evaluation is running or queued."""
+        return self._busy
 
     def trigger(self, policy, frames: int) -> bool:
-        """Snapshot ``policy``'s weights and evaluate them; returns False if the last one is still running."""
-        if self.pending:
-            return False
+        """Snapshot ``policy``'s weights and evaluate them: now, or (background, busy) as soon as the running
+        evaluation ends. Returns True: the snapshot was started or queued (a queued one it replaces is counted
+        in ``skipped``)."""
         self._raise_if_failed()
-        # copy (not share) the weights: the learner keeps updating its own tensors meanwhile
-        TensorDict.from_module(self.policy).data.update_(TensorDict.from_module(policy).data.to("cpu"))
-        if self.background:
-            self._thread = threading.Thread(target=self._run, args=(frames,), daemon=True, name="nav-eval")
-            self._thread.start()
-        else:
-            self._run(frames)
+        with self._lock:
+            if self._busy:
+                if self._spare is None:
+                    self._spare = copy.deepcopy(self.policy)
+                _copy_weights(self._spare, policy)
+                if self._queued is not None:
+                    self.skipped += 1
+                    warnings.warn(f"EvalAgent: the evaluation agent is still busy: the snapshot of "
+                                  f"{self._queued} frames is replaced by that of {frames} ({self.skipped} skipped)",
+                                  RuntimeWarning, stacklevel=2)
+                self._queued = int(frames)
+                return True
+            _copy_weights(self.policy, policy)
+            if not self.background:
+                self._evaluate(frames)
+                self._raise_if_failed()
+                return True
+            self._busy = True
+        self._thread = threading.Thread(target=self._loop, args=(frames,), daemon=True, name="nav-eval")
+        self._thread.start()
         return True
 
-    def _run(self, frames: int) -> None:
-        from nav.evaluate import evaluate_policy
+    def _loop(self, frames: int) -> None:
+        """The background thread: evaluate ``frames``' snapshot, then any queued one, until the queue is empty."""
+        while True:
+            self._evaluate(frames)
+            with self._lock:
+                if self._queued is None or self._error is not None:
+                    self._queued = None
+                    self._busy = False
+                    return
+                frames, self._queued = self._queued, None
+                self.policy, self._spare = self._spare, self.policy
 
+    def _evaluate(self, frames: int) -> None:
         try:
             if self.record is not None:  # rerun timelines are thread-local: this only tags this thread's logs
                 self.record.set_time("frames", sequence=int(frames))
-            with torch.no_grad():
-                trials, summary = evaluate_policy(
-                    self.policy, self.scenario, trials_per_target=self.trials_per_target, seed=self.seed,
-                    record=self.record, **self.env_knobs,
-                )
+            trials, summary = evaluate_policy(
+                self.policy, self.scenario, trials_per_target=self.trials_per_target, seed=self.seed,
+                record=self.record, **self.env_knobs,
+            )
             result = {"frames": frames, "summary": summary, "trials": trials}
             if self.on_result is not None:
                 self.on_result(result)
@@ -80,8 +117,15 @@ class EvalAgent:
             raise RuntimeError(f"the evaluation agent failed: {type(err).__name__}: {err}") from err
 
     def wait(self) -> dict | None:
-        """Block until the running evaluation (if any) ends; return the latest result."""
-        if self._thread is not None:
-            self._thread.join()
+        """Block until the running and the queued evaluation (if any) end; return the latest result."""
+        thread = self._thread
+        if thread is not None:
+            thread.join()
         self._raise_if_failed()
         return self._result
+
+
+def _copy_weights(dst, src) -> None:
+    """Copy (not share) ``src``'s weights into ``dst``: the learner keeps updating its own tensors meanwhile."""
+    with torch.no_grad():
+        TensorDict.from_module(dst).data.update_(TensorDict.from_module(src).data.to("cpu"))

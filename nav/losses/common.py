@@ -1,9 +1,68 @@
-"""Helpers shared by the distributional losses."""
+"""Helpers shared by the losses: bootstrap discount, PER importance weights (critic only), pre-tanh penalty."""
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 from tensordict import TensorDictBase
+
+
+def normalise_priority_weight(weights: torch.Tensor) -> torch.Tensor:
+    """w_i / max_j w_j over the batch (Schaul et al. 2016, Alg. 1 line 10: "w_j = (N P(j))^-beta / max_i w_i").
+
+    torchrl's ``PrioritizedSampler.sample`` returns w_i = (p_i / p_min)^-beta with p = (|delta| + eps)^alpha
+    and p_min the minimum over the *whole buffer*, i.e. (N P(i))^-beta already divided by its buffer-wide
+    maximum (N P_min)^-beta. Dividing by the batch maximum cancels that constant: the final weights are
+    w_i = (P(i) / min_{j in batch} P(j))^-beta, in (0, 1], equal to 1 for the batch's least likely sample.
+    They only ever scale the critic's update down (Schaul et al. §3.4), whatever the buffer holds.
+    """
+    return weights / weights.max().clamp_min(torch.finfo(weights.dtype).tiny)
+
+
+class CriticPriorityWeightMixin:
+    """PER importance weights on the critic loss only, as in Schaul et al. 2016 (Alg. 1 line 13: the weights
+    scale the TD error of the Q update, "Delta <- Delta + w_j delta_j grad Q") and D4PG (Barth-Maron et al.
+    2018, Alg. 1: the critic update is 1/M sum_i (R p_i)^-1 grad d(Y_i, Z(x_i, a_i)), the actor update a plain
+    1/M sum_i over the batch).
+
+    Put it before the torchrl ``LossModule`` base (``class L(CriticPriorityWeightMixin, SACLoss)``). Final
+    weights: w_i / max_j w_j over the batch (``normalise_priority_weight``). Critic loss: mean_i(w_i l_i), the
+    estimator of Schaul et al. (torchrl's ``_reduce`` would give the self-normalised sum(w l) / sum(w), which
+    undoes the down-scaling and differs from the paper). Actor and alpha losses and the pre-tanh penalty: plain
+    means over the batch (the weights correct the bias that non-uniform sampling puts into the TD targets'
+    expectation; both references apply them to the value update alone).
+
+    How: torchrl's losses read the weights through ``_maybe_get_priority_weight`` inside every loss term.
+    Here it returns ``None`` (an unweighted ``_reduce_loss``) except inside ``critic_weighting()``, which the
+    critic losses enter (``NavDDPGLoss.loss_value``, ``NavSACLoss.qvalue_v2_loss``); our own critic losses call
+    ``critic_priority_weight`` directly. ``_reduce_loss`` with weights computes mean(w l).
+    """
+
+    _critic_weighting: bool = False
+
+    @contextlib.contextmanager
+    def critic_weighting(self):
+        """Within it, torchrl's ``_maybe_get_priority_weight`` returns the normalised critic weights."""
+        prev, self._critic_weighting = self._critic_weighting, True
+        try:
+            yield
+        finally:
+            self._critic_weighting = prev
+
+    def critic_priority_weight(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        """The batch's "priority_weight" / its maximum, or None (uniform replay, or use_prioritized_weights=False)."""
+        weights = super()._maybe_get_priority_weight(tensordict)
+        return None if weights is None else normalise_priority_weight(weights)
+
+    def _maybe_get_priority_weight(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        return self.critic_priority_weight(tensordict) if self._critic_weighting else None
+
+    def _reduce_loss(self, loss, tensordict=None, *, mask=None, reduction=None, weights=None):
+        """torchrl's reduction of ``w * loss`` with no weights: "mean" gives mean_i(w_i l_i) (Schaul et al.)."""
+        if weights is not None:
+            loss = loss * (weights if weights.shape == loss.shape else self._expand_loss_mask(weights, loss))
+        return super()._reduce_loss(loss, tensordict, mask=mask, reduction=reduction)
 
 
 def bootstrap_discount(loss, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
@@ -35,8 +94,9 @@ def actor_preactivation(loss, td: TensorDictBase) -> torch.Tensor:
         return loss.actor_network.module.preactivation(*(td.get(k) for k in loss.actor_in_keys))
 
 
-def preact_penalty(loss, tensordict: TensorDictBase, weights, pre: torch.Tensor | None = None) -> torch.Tensor:
-    """``loss.preact_l2 * ||x||^2`` of a deterministic actor's pre-tanh output x, reduced like the actor loss.
+def preact_penalty(loss, tensordict: TensorDictBase, pre: torch.Tensor | None = None) -> torch.Tensor:
+    """``loss.preact_l2 * mean_i ||x_i||^2`` of a deterministic actor's pre-tanh output x (unweighted, like the
+    actor loss: PER weights correct the critic only, ``CriticPriorityWeightMixin``).
 
     Why: the actor maximises Q(s, tanh(x)); wherever the critic's dQ/da is still positive at the box edge, x
     grows without bound, tanh saturates and its gradient vanishes, so the actor can no longer move even when
@@ -47,4 +107,4 @@ def preact_penalty(loss, tensordict: TensorDictBase, weights, pre: torch.Tensor 
     """
     if pre is None:
         pre = actor_preactivation(loss, tensordict.select(*loss.actor_in_keys, strict=False).detach())
-    return loss._reduce_loss(loss.preact_l2 * pre.pow(2).sum(-1), tensordict=tensordict, weights=weights)
+    return loss._reduce_loss(loss.preact_l2 * pre.pow(2).sum(-1), tensordict=tensordict)

@@ -2,8 +2,9 @@
 
 Written as a torchrl ``LossModule`` in the shape of torchrl's ``DDPGLoss`` (objectives/ddpg.py): functional
 actor/critic params with target copies (updated by ``SoftUpdate``), ``_AcceptedKeys``, a TD0 value
-estimator that holds gamma, "td_error" written into the sampled batch, "priority_weight" honoured through
-``LossModule._reduce_loss`` (weighted mean sum(w l) / sum(w), as in every torchrl loss).
+estimator that holds gamma, "td_error" written into the sampled batch. "priority_weight" scales the critic
+loss only, as in D4PG's Alg. 1 and Schaul et al. 2016: loss_value = mean_i(w_i ce_i) with w_i / max_j w_j over
+the batch; loss_actor (and its pre-tanh penalty) is a plain mean (``CriticPriorityWeightMixin``).
 
 - critic Z(s, a): logits over the support z = linspace(v_min, v_max, num_atoms) (default 51 on [-20, 200]:
   the episode rewards are -20 and +200 and nothing else, so these bound the discounted return).
@@ -25,11 +26,16 @@ from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, _cache_values, dispatch_value_estimator
 
-from nav.losses.common import actor_preactivation, bootstrap_discount, preact_penalty
+from nav.losses.common import (
+    CriticPriorityWeightMixin,
+    actor_preactivation,
+    bootstrap_discount,
+    preact_penalty,
+)
 from nav.losses.projection import categorical_projection
 
 
-class D4PGLoss(LossModule):
+class D4PGLoss(CriticPriorityWeightMixin, LossModule):
     """Distributional deterministic policy gradient loss (PDDRL).
 
     Args:
@@ -148,7 +154,7 @@ class D4PGLoss(LossModule):
             return categorical_projection(next_logits.softmax(-1), reward, discount, self.support)
 
     def loss_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        weights = self._maybe_get_priority_weight(tensordict)
+        weights = self.critic_priority_weight(tensordict)  # w / max(w), or None
         target = self.target_distribution(tensordict)
         td = tensordict.select(*self.actor_in_keys, self.tensor_keys.action, strict=False).detach()
         logits = self._logits(td, None, self.value_network_params, False)
@@ -164,7 +170,6 @@ class D4PGLoss(LossModule):
         return self._reduce_loss(ce, tensordict=tensordict, weights=weights), meta
 
     def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        weights = self._maybe_get_priority_weight(tensordict)
         td = tensordict.select(*self.actor_in_keys, strict=False).detach()
         if self.preact_l2 > 0:  # one actor forward serves the action and the penalty on its pre-tanh output
             pre = actor_preactivation(self, td)
@@ -173,9 +178,9 @@ class D4PGLoss(LossModule):
         else:
             logits = self._logits(td, self.actor_network_params, self._cached_detached_value_params, True)
         q = (logits.softmax(-1) * self.support).sum(-1)  # [B] expected return sum_j z_j p_j
-        loss = self._reduce_loss(-q, tensordict=tensordict, weights=weights)
+        loss = self._reduce_loss(-q, tensordict=tensordict)  # plain mean: PER weights are the critic's
         if self.preact_l2 > 0:  # keeps tanh out of saturation (nav.losses.common.preact_penalty)
-            loss = loss + preact_penalty(self, tensordict, weights, pre)
+            loss = loss + preact_penalty(self, tensordict, pre)
         return loss, {}
 
     @dispatch

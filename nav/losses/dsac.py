@@ -3,8 +3,10 @@
 Subclass of torchrl's ``SACLoss`` (objectives/sac.py): it keeps SACLoss's tanh-Gaussian actor handling,
 the vmapped twin critics (``num_qvalue_nets=2``, one stacked parameter set, ``_vmap_qnetworkN0``), the
 auto-tuned alpha and its loss (target entropy -2), target params for ``SoftUpdate``, and ``forward``
-(which writes "td_error" into the batch and sums everything with ``priority_weight`` through
-``_reduce_loss``). Only the critic loss and the actor's value read are replaced.
+(which writes "td_error" into the batch). Through ``NavSACLoss`` the PER weights ("priority_weight") scale the
+critic loss only: loss_qvalue = mean_i(w_i l_i), w_i / max_j w_j over the batch; loss_actor and loss_alpha are
+plain means (Schaul et al. 2016; ``CriticPriorityWeightMixin``). Only the critic loss and the actor's value
+read are replaced.
 
 ``variant="quantile"`` (default; the authors' PDSRL): each critic outputs N quantiles at fixed fractions
 tau_i = (2i - 1) / (2N) (N = 51). Target, per quantile j:
@@ -33,9 +35,10 @@ import torch.nn.functional as F
 from tensordict import TensorDictBase
 from torch import Tensor
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.objectives.sac import SACLoss, compute_rsample_log_prob
+from torchrl.objectives.sac import compute_rsample_log_prob
 
 from nav.losses.common import bootstrap_discount
+from nav.losses.sac import NavSACLoss
 from nav.models import quantile_fractions
 
 
@@ -52,8 +55,8 @@ def quantile_huber_loss(pred: Tensor, target: Tensor, taus: Tensor, kappa: float
     return (weight * huber).mean(-1).sum(-1) / kappa
 
 
-class DSACLoss(SACLoss):
-    """Distributional SAC loss (PDSRL). Keyword args as ``SACLoss`` plus:
+class DSACLoss(NavSACLoss):
+    """Distributional SAC loss (PDSRL). Keyword args as torchrl's ``SACLoss`` plus:
 
     variant: "quantile" | "gaussian"; num_quantiles (quantile); kappa (Huber threshold, 1);
     target_min: "elementwise" | "mean" (quantile); tau_b (gaussian, sigma-bar rate); bound_xi (gaussian, 3).
@@ -85,8 +88,9 @@ class DSACLoss(SACLoss):
         self.bound_xi = float(bound_xi)
         device = self.log_alpha.device
         self.register_buffer("taus", quantile_fractions(num_quantiles, device))
-        # DSAC-T's sigma-bar per critic; NaN = not initialised (first batch sets it).
-        self.register_buffer("mean_std", torch.full((self.num_qvalue_nets,), float("nan"), device=device))
+        # DSAC-T's sigma-bar per critic; -1 = not initialised (a std is > 0; the first batch sets it). Not NaN:
+        # a checkpoint then holds no NaN unless training diverged (nav.checkpoint.load_policy refuses those)
+        self.register_buffer("mean_std", torch.full((self.num_qvalue_nets,), -1.0, device=device))
 
     # ----- helpers -------------------------------------------------------------------------------------
     def _critic_out(self, td: TensorDictBase, params) -> Tensor:
@@ -114,7 +118,6 @@ class DSACLoss(SACLoss):
 
     # ----- losses --------------------------------------------------------------------------------------
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
-        weights = self._maybe_get_priority_weight(tensordict)
         with set_exploration_type(ExplorationType.RANDOM), self.actor_network_params.to_module(
             self.actor_network, preserve_module_state=False
         ):
@@ -124,7 +127,8 @@ class DSACLoss(SACLoss):
         td_q.set(self.tensor_keys.action, action)
         q = self._value(self._critic_out(td_q, self._cached_detached_qvalue_params)).min(0).values  # [B]
         loss_actor = self._alpha * log_prob - q
-        return self._reduce_loss(loss_actor, tensordict=tensordict, weights=weights), {"log_prob": log_prob.detach()}
+        # plain mean: PER weights are the critic's
+        return self._reduce_loss(loss_actor, tensordict=tensordict), {"log_prob": log_prob.detach()}
 
     def qvalue_v2_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
         if self.variant == "quantile":
@@ -145,7 +149,7 @@ class DSACLoss(SACLoss):
             return reward + discount * (z_min - self._alpha * next_log_prob.unsqueeze(-1))
 
     def _quantile_loss(self, tensordict: TensorDictBase):
-        weights = self._maybe_get_priority_weight(tensordict)
+        weights = self.critic_priority_weight(tensordict)  # w / max(w), or None
         target = self.quantile_target(tensordict)  # [B, N]
         z = self._critic_out(tensordict, self.qvalue_network_params)  # [C, B, N]
         per_sample = quantile_huber_loss(z, target.unsqueeze(0), self.taus, self.kappa).sum(0)  # [B]
@@ -153,12 +157,12 @@ class DSACLoss(SACLoss):
         return loss, {"td_error": per_sample.detach()}
 
     def _gaussian_loss(self, tensordict: TensorDictBase):
-        weights = self._maybe_get_priority_weight(tensordict)
+        weights = self.critic_priority_weight(tensordict)  # w / max(w), or None
         out = self._critic_out(tensordict, self.qvalue_network_params)  # [C, B, 2]
         q, std = self._gauss(out)  # [C, B]
         with torch.no_grad():
             batch_std = std.mean(-1)
-            ms = torch.where(torch.isnan(self.mean_std), batch_std, (1 - self.tau_b) * self.mean_std + self.tau_b * batch_std)
+            ms = torch.where(self.mean_std < 0, batch_std, (1 - self.tau_b) * self.mean_std + self.tau_b * batch_std)
             self.mean_std.copy_(ms)
             next_td, next_log_prob = self._next_sample(tensordict)
             q_n, std_n = self._gauss(self._critic_out(next_td, self.target_qvalue_network_params))  # [C, B]

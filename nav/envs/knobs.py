@@ -1,0 +1,56 @@
+"""Env knobs (SPEC §1-§2): a config's ``env:`` section -> ``make_env`` keywords, and an env -> the knobs it runs with.
+
+Training (``nav.collectors``, ``nav.train``), the evaluation CLI (``nav.evaluate``) and the export
+(``nav.export``) all build envs from a training config; the protocol (``nav.protocol``) records what an env
+actually ran with. Both directions live here, beside the env, so that none of those modules imports another
+to get them (they used to sit in ``nav.collectors``, which made ``nav.evaluate`` and ``nav.collectors``
+import each other).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+#: the ``make_env`` keywords that define the task a policy sees (``nthread`` is a speed knob, not part of it)
+KNOBS = ("max_steps", "goal_radius", "collision_range", "v_range", "w_range", "range_noise_std", "beam_dropout",
+         "action_delay", "velocity_scale", "after_goal")
+
+
+def env_knobs(cfg) -> dict:
+    """``cfg.env`` of a training config (a Hydra ``DictConfig`` or the plain dict a checkpoint stores)
+    -> keyword arguments of ``nav.envs.make_env``. ``w_max`` (the config's spelling) becomes
+    ``w_range = (-w_max, w_max)``; ``after_goal`` defaults to "start" for configs older than that knob."""
+    e = cfg["env"]
+    return dict(
+        max_steps=int(e["max_steps"]),
+        goal_radius=float(e["goal_radius"]),
+        collision_range=float(e["collision_range"]),
+        w_range=(-float(e["w_max"]), float(e["w_max"])),
+        range_noise_std=float(e["range_noise_std"]),
+        beam_dropout=float(e["beam_dropout"]),
+        action_delay=int(e["action_delay"]),
+        velocity_scale=float(e["velocity_scale"]),
+        after_goal=str(e.get("after_goal", "start")),
+    )
+
+
+def train_env_knobs(cfg: Mapping[str, Any]) -> dict:
+    """The knobs a checkpoint's policy was trained with (so its actions mean the same at evaluation or
+    deployment), from the training config it stores; ``{}`` (the env defaults) when it has no ``env:``."""
+    return env_knobs(cfg) if cfg.get("env") else {}
+
+
+def effective_knobs(env) -> dict:
+    """The knobs an env (``NavEnv``, possibly transformed, or a ``NavSim``) actually runs with, JSON-ready.
+
+    Read from the simulator itself rather than from the keywords someone passed, so a record of an evaluation
+    says what noise it had even when nobody set one (e.g. ``evaluate_policy("bba", "s1")``: 0.0).
+    """
+    sim = env
+    while not hasattr(sim, "range_noise_std"):
+        inner = getattr(sim, "sim", None) or getattr(sim, "base_env", None)
+        if inner is None:
+            raise TypeError(f"{type(env).__name__} is not a nav env (no NavSim inside)")
+        sim = inner
+    return {k: list(v) if isinstance(v, tuple) else v for k in KNOBS for v in (getattr(sim, k),)}
