@@ -105,6 +105,7 @@ class PlainSAC:
         obs, act = td["observation"], td["action"]
         nobs, r = td["next", "observation"], td["next", "reward"].squeeze(-1)
         w = td["priority_weight"]
+        w = w / w.max()  # PER weights on the critic only, normalised by the batch max (as nav.losses.common)
         disc = self.gamma ** td["steps_to_next_obs"].squeeze(-1).float() * (~td["next", "terminated"].squeeze(-1)).float()
         alpha = self.log_alpha.exp().detach()
         with torch.no_grad():
@@ -114,7 +115,7 @@ class PlainSAC:
             y = r + disc * nq
         x = torch.cat([obs, act], -1)
         q1, q2 = self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
-        loss_q = (((q1 - y) ** 2 + (q2 - y) ** 2) * w).sum() / w.sum()
+        loss_q = (((q1 - y) ** 2 + (q2 - y) ** 2) * w).mean()
         td_error = torch.max((q1 - y).abs(), (q2 - y).abs()).detach()
         a, logp = self.sample(obs)
         for p in self.src:
@@ -123,8 +124,8 @@ class PlainSAC:
         qa = torch.min(self.q1(xa), self.q2(xa)).squeeze(-1)
         for p in self.src:
             p.requires_grad_(True)
-        loss_pi = ((alpha * logp - qa) * w).sum() / w.sum()
-        loss_alpha = ((-self.log_alpha * (logp.detach() + self.target_entropy)) * w).sum() / w.sum()
+        loss_pi = (alpha * logp - qa).mean()
+        loss_alpha = (-self.log_alpha * (logp.detach() + self.target_entropy)).mean()
         for o in (self.opt_q, self.opt_actor, self.opt_alpha):
             o.zero_grad(set_to_none=True)
         (loss_q + loss_pi + loss_alpha).backward()

@@ -283,6 +283,7 @@ def export_results(out: Path, results: Path, python=sys.executable) -> int:
             shutil.copy2(run / "crashed.json", dst / "crashed.json")
         if not (run / "summary.json").is_file():
             continue
+        (dst / "crashed.json").unlink(missing_ok=True)  # an earlier crash of a run that has finished since
         for f in RUN_FILES:
             if (run / f).is_file():
                 (dst / f).parent.mkdir(parents=True, exist_ok=True)
@@ -303,6 +304,10 @@ def export_results(out: Path, results: Path, python=sys.executable) -> int:
                 if (ev / f).is_file():
                     shutil.copy2(ev / f, dst / f)
     return n
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def main(argv=None) -> int:
@@ -340,6 +345,8 @@ def main(argv=None) -> int:
         print(f"# report: {sys.executable} -m nav.report {results} --out {results / 'report'}")
         return 0
     finished = {"done": [], "crashed": [], "interrupted": [], "not_started": [], "crashed_before": []}
+    # SIGTERM (a scheduler, a session's end) stops the sweep like Ctrl-C: every run checkpoints before it exits
+    signal.signal(signal.SIGTERM, _raise_interrupt)
     if not args.skip_train:
         finished = train_all(cells, out, jobs=args.jobs, threads=threads, deadline=deadline, quick=args.quick,
                              train_args=args.train_arg, retry_crashed=args.retry_crashed)

@@ -18,6 +18,11 @@ Directory layout read (everything is discovered recursively under the given dirs
   summary's ``run_dir`` or in any directory that also holds ``.hydra/config.yaml`` (``agent.name``,
   ``scenario.name``, ``seed``).
 
+* **crashed runs**: a ``crashed.json`` (``exit_code``, ``log_tail``; written by ``nav.paper``) names its run by the
+  ``.hydra/config.yaml`` beside it or else by its path ``.../<approach>/<scenario>/seed<k>/crashed.json`` (the
+  results export keeps only that file). It counts only while that (approach, scenario, seed) has no Table I
+  evaluation (a run retried to completion leaves a stale ``crashed.json`` in an older export).
+
 ``nav.paper`` writes ``<sweep>/train/<approach>/<scenario>/seed<k>/`` and
 ``<sweep>/eval/<approach>/<scenario>/seed<k>/`` (``scenario`` = ``extra`` for the Table II runs of the S3
 models), which is one instance of this layout.
@@ -25,12 +30,16 @@ models), which is one instance of this layout.
 Outputs (in ``--out``, default ``<first dir>/report``): ``table1.md`` / ``table1.csv`` (rows = S1-S4, then
 every other scenario evaluated where it was trained or by the BBA, e.g. a user's own arena; columns = BBA +
 the 8 learned approaches, success %: mean over seeds and, with several seeds, a 95% percentile bootstrap CI
-from ``torchrl.collectors.bootstrap_estimate``; the paper's value beside ours), ``table1_detail.csv`` (all
-metrics per cell), ``table2.md`` / ``table2.csv`` (extra scenario, models trained on S3: success and crash %),
+from ``torchrl.collectors.bootstrap_estimate``, resampled from a fixed seed so that the same files give the same
+tables; the paper's value beside ours; a cell with fewer evaluated seeds than the fullest cell shows ``(n=k)``, a
+crashed run without evaluation adds ``+1 crashed``, a cell whose only runs crashed reads ``crashed``; the crashed
+runs are listed with their exit code and last log line), ``table1_detail.csv`` (all metrics per cell, with
+``n_crashed``), ``table2.md`` / ``table2.csv`` (extra scenario, models trained on S3: success and crash %),
 ``transfer.md`` / ``.csv`` (every other evaluation on a scenario the model was not trained on),
 ``comparisons.md`` / ``.csv`` (``torchrl.collectors.paired_comparison`` of the
 distributional vs scalar critics and prioritized vs uniform replay, paired by seed, or by trial with one
-seed), ``fig4_training_reward.png`` and ``fig5_trajectories_<scenario>.png`` (one per evaluated scenario).
+seed), ``learning_speed.md`` / ``.csv`` (per cell: frames and wall time until the periodic evaluation first
+reached >= 95 % success, see ``first_reaching``; ``learning_speed_runs.csv`` per run), ``fig4_training_reward.png`` and ``fig5_trajectories_<scenario>.png`` (one per evaluated scenario).
 """
 
 from __future__ import annotations
@@ -39,6 +48,7 @@ import argparse
 import json
 import math
 import pathlib
+import re
 import sys
 
 import numpy as np
@@ -65,6 +75,10 @@ COMPARISONS = (
     ("ddpg_p", "ddpg"), ("sac_p", "sac"), ("pddrl_p", "pddrl"), ("pdsrl_p", "pdsrl"),
 )
 METRICS = ("success", "collision", "timeout", "mean_path_length", "mean_steps_to_goal")
+#: success % of a periodic evaluation that counts as "learned" (learning_speed.md)
+LEARNED_SUCCESS = 95.0
+#: the bootstrap's generator seed: the same result files always give the same CIs
+BOOTSTRAP_SEED = 0
 
 
 # ------------------------------------------------------------------------------------------ discovery
@@ -153,8 +167,57 @@ def find_training_runs(dirs, evaluations=()) -> list[dict]:
     return list(runs.values())
 
 
+def _run_identity(run_dir: pathlib.Path) -> tuple[str, str, int] | None:
+    """(approach, scenario, seed) of a run dir: from its .hydra/config.yaml, else from the path
+    ``<approach>/<scenario>/seed<k>`` (a crashed run is exported as its crashed.json alone)."""
+    cfg_path = run_dir / ".hydra" / "config.yaml"
+    if cfg_path.is_file():
+        try:
+            import yaml
+
+            cfg = yaml.safe_load(cfg_path.read_text()) or {}
+            scen = cfg.get("scenario") or {}
+            return (str((cfg.get("agent") or {}).get("name")).lower(),
+                    scenario_key(scen.get("name") if isinstance(scen, dict) else scen), int(cfg.get("seed") or 0))
+        except Exception as e:  # fall back to the path
+            print(f"[nav.report] unreadable {cfg_path} ({e}); naming the run by its path", file=sys.stderr)
+    m = re.fullmatch(r"seed(\d+)", run_dir.name)
+    if m is None or len(run_dir.parts) < 3:
+        return None
+    return run_dir.parent.parent.name.lower(), scenario_key(run_dir.parent.name), int(m.group(1))
+
+
+def find_crashed(dirs) -> list[dict]:
+    """Every crashed.json under ``dirs``: {approach, scenario, seed, exit_code, log_tail, _dir}; one per run
+    (the newest file wins, as for evaluations)."""
+    found: dict[tuple, tuple[float, dict]] = {}
+    for d in dirs:
+        for p in sorted(pathlib.Path(d).rglob("crashed.json")):
+            ident = _run_identity(p.parent)
+            if ident is None:
+                print(f"[nav.report] skipping {p}: not under <approach>/<scenario>/seed<k>/", file=sys.stderr)
+                continue
+            try:
+                c = json.loads(p.read_text())
+            except (OSError, json.JSONDecodeError):
+                c = {}  # a crash record that is itself broken still says the run crashed
+            c = c if isinstance(c, dict) else {}
+            rec = dict(zip(("approach", "scenario", "seed"), ident, strict=True), exit_code=c.get("exit_code"),
+                       log_tail=str(c.get("log_tail") or ""), _dir=str(p.parent))
+            mtime = p.stat().st_mtime
+            if ident not in found or mtime >= found[ident][0]:
+                found[ident] = (mtime, rec)
+    return [found[k][1] for k in sorted(found, key=str)]
+
+
+def crashed_without_evaluation(crashed: list[dict], evals: list[dict]) -> list[dict]:
+    """The crashed runs that have no Table I evaluation (a stale crashed.json of a run since finished is not)."""
+    done = {(s["approach"], s["scenario"], s["seed"]) for s in evals if _is_table1(s)}
+    return [c for c in crashed if (c["approach"], c["scenario"], c["seed"]) not in done]
+
+
 # ------------------------------------------------------------------------------------------ statistics
-def estimate(values, seed: int = 0) -> dict:
+def estimate(values, seed: int = BOOTSTRAP_SEED) -> dict:
     """Mean over seeds and a 95% percentile bootstrap CI (torchrl.collectors.bootstrap_estimate)."""
     import torch
     from torchrl.collectors import bootstrap_estimate
@@ -218,7 +281,7 @@ def compare(evals: list[dict]) -> list[dict]:
                     continue
                 unit = "trial"
                 x, y = torch.tensor(ta), torch.tensor(tb)
-            r = paired_comparison(x, y, statistic="mean", num_resamples=2000, generator=torch.Generator().manual_seed(0))
+            r = paired_comparison(x, y, statistic="mean", num_resamples=2000, generator=torch.Generator().manual_seed(BOOTSTRAP_SEED))
             rows.append({
                 "scenario": scen, "train_scenario": train, "first": a, "second": b, "unit": unit, "n": len(x),
                 "diff_success": float(r["estimate"]), "ci_low": float(r["ci_low"]), "ci_high": float(r["ci_high"]),
@@ -228,6 +291,17 @@ def compare(evals: list[dict]) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------------------ tables
+def _approach_order(a: str) -> tuple[int, str]:
+    """Sort key: the paper's column order, then any other approach by name."""
+    return (APPROACHES.index(a) if a in APPROACHES else len(APPROACHES), a)
+
+
+def _scenario_order(scen: str) -> tuple[int, str]:
+    """Sort key: S1-S4, extra, then any other scenario by name."""
+    order = (*TABLE1_SCENARIOS, EXTRA)
+    return (order.index(scen) if scen in order else len(order), scen)
+
+
 def _missing(x) -> bool:
     return x is None or (isinstance(x, float) and math.isnan(x))
 
@@ -245,19 +319,23 @@ def _paper(x):
     return "–" if _missing(x) else (f"{x:.0f}" if float(x).is_integer() else f"{x:.1f}")
 
 
-def table1(evals: list[dict]):
-    """Rows per (scenario, approach) with stats; plus the wide success table."""
+def table1(evals: list[dict], crashed=()):
+    """Rows per (scenario, approach) with stats and the crashed runs without evaluation; plus the wide success
+    table. ``crashed``: from ``crashed_without_evaluation``."""
     import pandas as pd
 
     t1 = [s for s in evals if _is_table1(s)]
     scenarios = table1_scenarios(evals)
-    approaches = list(APPROACHES) + sorted({s["approach"] for s in t1} - set(APPROACHES))
+    scenarios += sorted({c["scenario"] for c in crashed} - set(scenarios))
+    approaches = list(APPROACHES) + sorted({s["approach"] for s in [*t1, *crashed]} - set(APPROACHES))
     detail = []
     for scen in scenarios:
         for a in approaches:
             cell = [s for s in t1 if s["scenario"] == scen and s["approach"] == a]
+            dead = sorted(c["seed"] for c in crashed if c["scenario"] == scen and c["approach"] == a)
             row = {"scenario": scen, "approach": a, "paper_success": PAPER_TABLE1.get(scen, {}).get(a)}
             row.update(cell_stats(cell))  # every column, also for an empty cell (then None / 0 seeds)
+            row.update(n_crashed=len(dead), crashed_seeds=dead)
             detail.append(row)
     detail = pd.DataFrame(detail)
     wide = detail.pivot(index="scenario", columns="approach", values="success_mean").reindex(
@@ -266,34 +344,64 @@ def table1(evals: list[dict]):
     return detail, wide, approaches
 
 
-def write_table1_md(path, detail, approaches):
+def table1_cell(r, max_seeds: int) -> str:
+    """One Table I cell: "mean [CI]", "(n=k)" when it has fewer seeds than the fullest cell, "+k crashed";
+    "crashed" when every run of it crashed, "–" when it has no run; the paper's value in parentheses."""
+    n = 0 if _missing(r.get("n_seeds")) else int(r.get("n_seeds"))
+    dead = int(r.get("n_crashed") or 0)
+    if n:
+        ours = _fmt(r.get("success_mean"), r.get("success_ci_low"), r.get("success_ci_high"), n)
+        ours += f" (n={n})" if n < max_seeds else ""
+        ours += f" +{dead} crashed" if dead else ""
+    else:
+        ours = ("crashed" if dead == 1 else f"{dead} crashed") if dead else "–"
+    return f"{ours} ({_paper(r.get('paper_success'))})"
+
+
+def _last_line(text: str, width: int = 120) -> str:
+    """The last non-empty line of a log tail, shortened, safe in a markdown table cell."""
+    lines = [ln.strip() for ln in str(text).splitlines() if ln.strip()]
+    line = lines[-1] if lines else ""
+    line = line if len(line) <= width else line[: width - 1] + "…"
+    return line.replace("|", "\\|")
+
+
+def write_table1_md(path, detail, approaches, crashed=()):
     head = "| Scenario | " + " | ".join(LABELS.get(a, a) for a in approaches) + " |"
+    max_seeds = int(detail["n_seeds"].max()) if len(detail) else 0
     lines = [
         "# Table I — success % (ours, mean [95% bootstrap CI] over seeds; paper value in parentheses)",
+        "",
+        f"(n=k): fewer evaluated seeds than the fullest cell ({max_seeds}); +k crashed: runs that crashed before "
+        "their evaluation; –: no run.",
         "",
         head,
         "|" + "---|" * (len(approaches) + 1),
     ]
     for scen in detail["scenario"].unique():
-        cells = []
-        for a in approaches:
-            r = detail[(detail.scenario == scen) & (detail.approach == a)].iloc[0]
-            n = 0 if _missing(r.get("n_seeds")) else int(r.get("n_seeds"))
-            ours = _fmt(r.get("success_mean"), r.get("success_ci_low"), r.get("success_ci_high"), n)
-            cells.append(f"{ours} ({_paper(r.get('paper_success'))})")
+        cells = [table1_cell(detail[(detail.scenario == scen) & (detail.approach == a)].iloc[0], max_seeds)
+                 for a in approaches]
         lines.append(f"| {scen.upper()} | " + " | ".join(cells) + " |")
     lines += ["", "## All metrics (mean over seeds)", "",
-              "| Scenario | Approach | seeds | success % | collision % | timeout % | path length (m) | steps to goal |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| Scenario | Approach | seeds | crashed | success % | collision % | timeout % | path length (m) | "
+              "steps to goal |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for _, r in detail.iterrows():
-        if _missing(r.get("n_seeds")) or not r.get("n_seeds"):
+        n = 0 if _missing(r.get("n_seeds")) else int(r.n_seeds)
+        if not n and not r.n_crashed:
             continue  # an empty cell
         lines.append(
-            f"| {r.scenario.upper()} | {LABELS.get(r.approach, r.approach)} | {int(r.n_seeds)} | "
-            f"{_fmt(r.success_mean, r.success_ci_low, r.success_ci_high, int(r.n_seeds))} | "
+            f"| {r.scenario.upper()} | {LABELS.get(r.approach, r.approach)} | {n} | {int(r.n_crashed)} | "
+            f"{_fmt(r.success_mean, r.success_ci_low, r.success_ci_high, n)} | "
             f"{_fmt(r.collision_mean)} | {_fmt(r.timeout_mean)} | {_fmt(r.mean_path_length_mean, nd=2)} | "
             f"{_fmt(r.mean_steps_to_goal_mean)} |"
         )
+    if crashed:
+        lines += ["", "## Crashed runs (crashed.json, no evaluation)", "",
+                  "| Scenario | Approach | seed | exit code | last log line |", "|---|---|---|---|---|"]
+        for c in sorted(crashed, key=lambda c: (c["scenario"], _approach_order(c["approach"]), c["seed"])):
+            lines.append(f"| {c['scenario'].upper()} | {LABELS.get(c['approach'], c['approach'])} | {c['seed']} | "
+                         f"{c.get('exit_code')} | {_last_line(c.get('log_tail', ''))} |")
     pathlib.Path(path).write_text("\n".join(lines) + "\n")
 
 
@@ -337,7 +445,7 @@ def transfer_table(evals: list[dict]):
 
     t = [s for s in evals if _is_transfer(s)]
     keys = sorted({(s["train_scenario"], s["scenario"], s["approach"]) for s in t},
-                  key=lambda k: (k[0], k[1], APPROACHES.index(k[2]) if k[2] in APPROACHES else len(APPROACHES), k[2]))
+                  key=lambda k: (k[0], k[1], *_approach_order(k[2])))
     rows = []
     for train, scen, a in keys:
         cell = [s for s in t if (s["train_scenario"], s["scenario"], s["approach"]) == (train, scen, a)]
@@ -378,6 +486,132 @@ def write_comparisons(out, rows):
             f"{r['unit']} ({r['n']}) | {r['diff_success']:+.1f} [{r['ci_low']:+.1f}, {r['ci_high']:+.1f}] | {r['p_improvement']:.2f} |"
         )
     (out / "comparisons.md").write_text("\n".join(lines) + "\n")
+
+
+# ------------------------------------------------------------------------------------------ learning speed
+def training_clock(df):
+    """(frames, seconds of training since the run first started) of the rows of a metrics.csv that have both.
+
+    ``time_total`` counts from the start of the process that wrote the row, so a resumed run's clock restarts:
+    a row whose ``time_total`` is below the previous row's starts a new segment, offset by the previous
+    segment's last value. The result is a lower bound of the wall time: it leaves out each segment's startup,
+    the time between its last logged row and its stop, and frames trained again after a crash (the resumed
+    run drops the rows after its checkpoint); a segment shorter than one log interval may go unnoticed."""
+    if "frames" not in df or "time_total" not in df:
+        return None
+    ok = df["frames"].notna() & df["time_total"].notna()
+    f, t = df.loc[ok, "frames"].to_numpy(float), df.loc[ok, "time_total"].to_numpy(float)
+    if not len(f):
+        return None
+    restart = np.r_[False, t[1:] < t[:-1]]
+    offset = np.cumsum(np.where(restart, np.r_[0.0, t[:-1]], 0.0))
+    return np.r_[0.0, f], np.r_[0.0, t + offset]
+
+
+def first_reaching(path, threshold: float = LEARNED_SUCCESS) -> dict:
+    """When the periodic evaluation of a training run first reached ``threshold`` % success.
+
+    Returns {status, frames, time_s}: status ``reached`` (frames = ``eval_frames``, the frame count of the
+    evaluated policy, else the row's ``frames``; time_s = ``training_clock`` at those frames, interpolated
+    between logged rows, None without ``time_total``), ``never`` (periodic evaluations, none that good) or
+    ``no_eval`` (no periodic evaluation logged: ``eval.every_frames=0``, a short or unreadable run)."""
+    import pandas as pd
+
+    none = {"status": "no_eval", "frames": None, "time_s": None}
+    try:
+        df = pd.read_csv(path)
+    except Exception as e:
+        print(f"[nav.report] cannot read {path}: {e}", file=sys.stderr)
+        return none
+    if "eval_success" not in df:
+        return none
+    ev = df[pd.to_numeric(df["eval_success"], errors="coerce").notna()]
+    if ev.empty:
+        return none
+    hit = ev[pd.to_numeric(ev["eval_success"], errors="coerce") >= threshold]
+    if hit.empty:
+        return {"status": "never", "frames": None, "time_s": None}
+    row = hit.iloc[0]
+    at = next((float(row[c]) for c in ("eval_frames", "frames") if c in row and not _missing(row[c])), None)
+    clock = training_clock(df)
+    time_s = float(np.interp(at, *clock)) if clock is not None and at is not None else None
+    return {"status": "reached", "frames": at, "time_s": time_s}
+
+
+def _dedup_runs(runs: list[dict]) -> list[dict]:
+    """One training run per (approach, scenario, seed): the newest metrics.csv (a sweep dir and its export)."""
+    best: dict[tuple, dict] = {}
+    for r in runs:
+        k = (r["approach"], r["scenario"], r["seed"])
+        mtime = pathlib.Path(r["metrics_path"]).stat().st_mtime
+        if k not in best or mtime >= pathlib.Path(best[k]["metrics_path"]).stat().st_mtime:
+            best[k] = r
+    return [best[k] for k in sorted(best, key=lambda k: (_scenario_order(k[1]), _approach_order(k[0]), k[2]))]
+
+
+def _per_run_value(r: dict) -> str:
+    return f"{r['frames']:.0f}" if r["status"] == "reached" else ("never" if r["status"] == "never" else "no eval")
+
+
+def learning_speed(runs: list[dict]):
+    """Per run (``first_reaching``) and per cell (approach x training scenario): the mean frames and wall time
+    over the seeds that reached ``LEARNED_SUCCESS`` and how many did; "never" when none did ("no eval" when no
+    run of the cell logged a periodic evaluation). Returns
+    (runs DataFrame, cells DataFrame)."""
+    import pandas as pd
+
+    per_run = [{"scenario": r["scenario"], "approach": r["approach"], "seed": r["seed"],
+                **first_reaching(r["metrics_path"])} for r in _dedup_runs(runs)]
+    cells = []
+    for scen, a in dict.fromkeys((r["scenario"], r["approach"]) for r in per_run):
+        rs = [r for r in per_run if (r["scenario"], r["approach"]) == (scen, a)]
+        ok = [r for r in rs if r["status"] == "reached"]
+        frames = [r["frames"] for r in ok if r["frames"] is not None]
+        times = [r["time_s"] for r in ok if r["time_s"] is not None]
+        none = "never" if any(r["status"] == "never" for r in rs) else "no eval"
+        cells.append({
+            "scenario": scen, "approach": a, "n_runs": len(rs), "n_reached": len(ok),
+            "n_evaluated": sum(r["status"] != "no_eval" for r in rs),
+            "frames_to_95_mean": (float(np.mean(frames)) if frames else None) if ok else none,
+            "time_to_95_s_mean": (float(np.mean(times)) if times else None) if ok else none,
+            "per_seed": "; ".join(f"{r['seed']}: {_per_run_value(r)}" for r in rs),
+        })
+    runs_df = pd.DataFrame(per_run, columns=["scenario", "approach", "seed", "status", "frames", "time_s"])
+    runs_df["frames_to_95"] = [_per_run_value(r) for r in per_run]
+    return runs_df, pd.DataFrame(cells, columns=["scenario", "approach", "n_runs", "n_evaluated", "n_reached",
+                                                 "frames_to_95_mean", "time_to_95_s_mean", "per_seed"])
+
+
+def _fmt_count(x) -> str:
+    return "–" if _missing(x) else f"{x:,.0f}"
+
+
+def _fmt_duration(s) -> str:
+    if _missing(s):
+        return "–"
+    return f"{s:.0f} s" if s < 120 else (f"{s / 60:.1f} min" if s < 7200 else f"{s / 3600:.2f} h")
+
+
+def write_learning_speed_md(path, cells) -> None:
+    lines = [
+        f"# Learning speed — training until the periodic evaluation first reached >= {LEARNED_SUCCESS:.0f} % success",
+        "",
+        "Frames: the frame count of the first policy evaluated that good; wall time: training time to those "
+        "frames, summed over a resumed run's segments (a lower bound, see nav.report.training_clock). Mean over "
+        "the seeds that reached it; reached: seeds that did / seeds with periodic evaluations; never: none did.",
+        "",
+        "| Scenario | Approach | reached | frames (mean) | wall time (mean) | per seed (frames) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for _, r in cells.iterrows():
+        never = r.n_reached == 0
+        frames = ("never" if r.n_evaluated else "no eval") if never else _fmt_count(r.frames_to_95_mean)
+        wall = ("never" if r.n_evaluated else "no eval") if never else _fmt_duration(r.time_to_95_s_mean)
+        lines.append(f"| {r.scenario.upper()} | {LABELS.get(r.approach, r.approach)} | {r.n_reached}/{r.n_evaluated} "
+                     f"| {frames} | {wall} | {r.per_seed} |")
+    if cells.empty:
+        lines.append("| (no training runs with a metrics.csv found) | | | | | |")
+    pathlib.Path(path).write_text("\n".join(lines) + "\n")
 
 
 # ------------------------------------------------------------------------------------------ figures
@@ -497,13 +731,16 @@ def make_report(dirs, out=None) -> dict:
     out = pathlib.Path(out) if out is not None else dirs[0] / "report"
     out.mkdir(parents=True, exist_ok=True)
     evals = find_evaluations(dirs)
-    if not evals:
-        raise FileNotFoundError(f"no summary.json (nav.evaluate output) found under {', '.join(map(str, dirs))}")
+    crashed = crashed_without_evaluation(find_crashed(dirs), evals)
+    runs = find_training_runs(dirs, evals)
+    if not evals and not crashed:
+        raise FileNotFoundError(f"no summary.json (nav.evaluate output) or crashed.json found under "
+                                f"{', '.join(map(str, dirs))}")
     written = {}
-    detail, wide, approaches = table1(evals)
+    detail, wide, approaches = table1(evals, crashed)
     detail.to_csv(out / "table1_detail.csv", index=False)
     wide.rename(columns=LABELS).to_csv(out / "table1.csv")
-    write_table1_md(out / "table1.md", detail, approaches)
+    write_table1_md(out / "table1.md", detail, approaches, crashed)
     written.update(table1_md=out / "table1.md", table1_csv=out / "table1.csv")
     t2 = table2(evals)
     t2.to_csv(out / "table2.csv", index=False)
@@ -515,7 +752,11 @@ def make_report(dirs, out=None) -> dict:
     written["transfer_md"] = out / "transfer.md"
     write_comparisons(out, compare(evals))
     written["comparisons_md"] = out / "comparisons.md"
-    runs = find_training_runs(dirs, evals)
+    speed_runs, speed = learning_speed(runs)
+    speed_runs.to_csv(out / "learning_speed_runs.csv", index=False)
+    speed.to_csv(out / "learning_speed.csv", index=False)
+    write_learning_speed_md(out / "learning_speed.md", speed)
+    written.update(learning_speed_md=out / "learning_speed.md", learning_speed_csv=out / "learning_speed.csv")
     if fig_training_reward(runs, out / "fig4_training_reward.png"):
         written["fig4"] = out / "fig4_training_reward.png"
     for scen in sorted({s["scenario"] for s in evals}):

@@ -8,35 +8,16 @@ learner. The tiny config is tests/test_train.py's (``TINY``); agent=sac so that 
 sampling and the stochastic actor draw from the learner's RNG.
 """
 
-import csv
 import threading
-from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from test_train import make_cfg, read_metrics  # the tiny budget of tests/test_train.py
 
-ROOT = Path(__file__).resolve().parents[1]
-TINY = [
-    "scenario=s1", "device=cpu", "logger=none", "progress=false",
-    "collector.total_frames=300", "collector.frames_per_batch=100", "collector.num_workers=2",
-    "collector.envs_per_worker=2", "collector.init_random_frames=100",
-    "optim.batch_size=32", "optim.utd_ratio=0.5", "replay.size=2000", "agent.hidden=[32,32]",
-    "env.max_steps=40", "eval.every_frames=200", "eval.trials_per_target=1", "eval.final_trials_per_target=1",
-    "checkpoint.every_frames=200", "log_every_frames=100",
-]
 #: metrics.csv columns that may differ between the two runs: wall-clock timings and the evaluations themselves
 IGNORED = ("sps", "updates_per_s", "time_collect", "time_train", "time_total")
 
 
-def make_cfg(*overrides):
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        return compose("train", overrides=[*TINY, *overrides])
-
-
-def read_metrics(run_dir):
-    with open(run_dir / "metrics.csv", newline="") as f:
-        return list(csv.DictReader(f))
 
 
 def training_columns(rows):

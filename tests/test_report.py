@@ -182,3 +182,143 @@ def test_report_with_only_a_users_arena_through_the_cli(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert pathlib.Path(out["fig5_my_arena"]).is_file()
     assert "| MY_ARENA |" in pathlib.Path(out["table1_md"]).read_text()
+
+
+# ------------------------------------------------------------------------------------------ a nav.paper export
+def _metrics(run, segments):
+    """metrics.csv through the real writer: ``segments`` = lists of rows, each segment after the first written
+    as a resumed run (MetricsCSV(resume_frames=...)), whose time_total restarts."""
+    from nav.logging import MetricsCSV
+
+    for k, rows in enumerate(segments):
+        m = MetricsCSV(run / "metrics.csv", resume_frames=segments[k - 1][-1]["frames"] if k else None)
+        for r in rows:
+            m.write({"episode_reward_ma": r["frames"] / 100.0, **r})
+        m.close()
+
+
+def _row(frames, t, eval_frames=None, success=None):
+    ev = {} if eval_frames is None else {"eval_frames": eval_frames, "eval_success": float(success)}
+    return {"frames": frames, "time_total": float(t), **ev}
+
+
+def fake_run(sweep, approach, scenario, seed, segments, final_outcomes=None, crash=None):
+    """One ``nav.paper`` training run dir: .hydra/config.yaml, metrics.csv, and either the final evaluation
+    (eval_final/ through write_results, plus training's summary.json) or a crashed.json as nav.paper writes it."""
+    run = sweep / "train" / approach / scenario / f"seed{seed}"
+    (run / ".hydra").mkdir(parents=True)
+    (run / ".hydra" / "config.yaml").write_text(f"agent:\n  name: {approach}\nscenario:\n  name: {scenario}\nseed: {seed}\n")
+    _metrics(run, segments)
+    if crash is not None:
+        (run / "crashed.json").write_text(json.dumps({"exit_code": 1, "log_tail": crash}, indent=1))
+        return run
+    ev = fake_eval(sweep, approach, scenario, seed, final_outcomes)  # eval/... : move it to the run's eval_final
+    ev.rename(run / "eval_final")
+    (run / "summary.json").write_text(json.dumps({"agent": approach, "scenario": scenario, "seed": seed,
+                                                  "frames": segments[-1][-1]["frames"], "wall_time_s": 1.0}))
+    return run
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    """A sweep of S1 only, exported by nav.paper.export_results (the real layout of results/):
+    PDSRL-P seeds 0-2 (seed 0 resumed once, reaches 95 % at 4000 frames after 40 s of training; seed 1 never;
+    seed 2 at 2000 frames, 20 s), PDDRL seeds 0-1 (fewer seeds), DDPG seed 0 crashed + seed 1 done, SAC seed 0
+    crashed only."""
+    from nav.paper import export_results
+
+    root = tmp_path_factory.mktemp("paper")
+    sweep, res = root / "sweep", root / "results"
+    fake_run(sweep, "pdsrl_p", "s1", 0, [
+        [_row(1000, 10), _row(2000, 20), _row(3000, 30, 2000, 50)],
+        [_row(4000, 10, 2000, 50), _row(5000, 20, 4000, 100), _row(6000, 30, 6000, 100)],  # resumed: clock restarts
+    ], [1, 1, 1, 1])
+    fake_run(sweep, "pdsrl_p", "s1", 1, [[_row(1000, 5, 1000, 50), _row(2000, 10, 2000, 90)]], [1, 1, 1, 2])
+    fake_run(sweep, "pdsrl_p", "s1", 2, [[_row(1000, 10, 1000, 25), _row(2000, 20, 2000, 95)]], [1, 1, 1, 1])
+    fake_run(sweep, "pddrl", "s1", 0, [[_row(1000, 10)]], [1, 1, 2, 2])  # no periodic evaluation
+    fake_run(sweep, "pddrl", "s1", 1, [[_row(1000, 10)]], [1, 1, 1, 1])
+    fake_run(sweep, "ddpg", "s1", 0, [[_row(1000, 10)]], crash="Traceback ...\nValueError: batch_size | abc")
+    fake_run(sweep, "ddpg", "s1", 1, [[_row(1000, 10, 1000, 100)]], [1, 2, 1, 2])
+    fake_run(sweep, "sac", "s1", 0, [[_row(1000, 10)]], crash="out of memory")
+    assert export_results(sweep, res, python="true") == 6  # "true": no actor export in a test
+    assert not (res / "train" / "ddpg" / "s1" / "seed0" / "metrics.csv").exists()  # a crashed run: crashed.json only
+    return res
+
+
+def test_learning_speed_per_run_and_cell(results):
+    written = make_report([results], results / "report")
+    runs = pd.read_csv(written["learning_speed_md"].parent / "learning_speed_runs.csv").set_index(["approach", "seed"])
+    assert runs.loc[("pdsrl_p", 0), "frames"] == 4000 and runs.loc[("pdsrl_p", 0), "time_s"] == pytest.approx(40.0)
+    assert runs.loc[("pdsrl_p", 1), "status"] == "never" and runs.loc[("pdsrl_p", 1), "frames_to_95"] == "never"
+    assert runs.loc[("pdsrl_p", 2), "frames"] == 2000 and runs.loc[("pdsrl_p", 2), "time_s"] == pytest.approx(20.0)
+    assert runs.loc[("pddrl", 0), "status"] == "no_eval"
+    cells = pd.read_csv(written["learning_speed_csv"]).set_index("approach")
+    c = cells.loc["pdsrl_p"]
+    assert (c.n_runs, c.n_evaluated, c.n_reached) == (3, 3, 2)
+    assert float(c.frames_to_95_mean) == pytest.approx(3000.0) and float(c.time_to_95_s_mean) == pytest.approx(30.0)
+    assert cells.loc["ddpg", "frames_to_95_mean"] != "never"  # seed 1 at its first evaluation
+    md = written["learning_speed_md"].read_text()
+    assert "| S1 | PDSRL-P | 2/3 | 3,000 | 30 s | 0: 4000; 1: never; 2: 2000 |" in md
+    assert "| S1 | PDDRL | 0/0 | no eval | no eval |" in md and cells.loc["pddrl", "frames_to_95_mean"] == "no eval"
+
+
+def test_learning_speed_without_runs():
+    from nav.report import learning_speed
+
+    runs, cells = learning_speed([])
+    assert runs.empty and cells.empty and "n_reached" in cells.columns
+
+
+def test_table1_shows_seeds_and_crashes(results):
+    make_report([results], results / "report")
+    md = (results / "report" / "table1.md").read_text()
+    row = next(ln for ln in md.splitlines() if ln.startswith("| S1 |"))
+    cells = dict(zip(["BBA", "DDPG", "SAC", "DDPG-P", "SAC-P", "PDDRL", "PDSRL", "PDDRL-P", "PDSRL-P"],
+                     [c.strip() for c in row.split("|")[2:-1]], strict=True))
+    assert cells["PDSRL-P"].startswith("91.7 [") and "(n=" not in cells["PDSRL-P"]  # the fullest cell: 3 seeds
+    assert cells["PDDRL"] == "75.0 [50.0, 100.0] (n=2) (100)"
+    assert cells["DDPG"] == "50.0 (n=1) +1 crashed (100)"
+    assert cells["SAC"] == "crashed (100)"
+    assert cells["BBA"] == "– (100)" and "| S2 | – (62)" in md  # no run at all: empty
+    assert "| S1 | SAC | 0 | 1 | out of memory |" in md  # the crashed runs' list
+    assert "ValueError: batch_size \\| abc" in md
+    detail = pd.read_csv(results / "report" / "table1_detail.csv").set_index(["scenario", "approach"])
+    assert detail.loc[("s1", "ddpg"), "n_crashed"] == 1 and detail.loc[("s1", "ddpg"), "n_seeds"] == 1
+    wide = pd.read_csv(results / "report" / "table1.csv", index_col=0)
+    assert np.isnan(wide.loc["s1", "SAC"]) and wide.loc["s1", "DDPG"] == pytest.approx(50.0)
+
+
+def test_stale_crash_of_a_finished_run_is_not_counted(results, tmp_path):
+    """A crashed.json left over by an older export beside a run that has since finished."""
+    import shutil
+
+    res = tmp_path / "results"
+    shutil.copytree(results, res)
+    (res / "train" / "pdsrl_p" / "s1" / "seed0" / "crashed.json").write_text('{"exit_code": 1, "log_tail": "x"}')
+    make_report([res], tmp_path / "r")
+    md = (tmp_path / "r" / "table1.md").read_text()
+    s1 = next(ln for ln in md.splitlines() if ln.startswith("| S1 |"))
+    assert "PDSRL-P | 0 |" not in md and s1.endswith("| 91.7 [75.0, 100.0] (100) |")  # PDSRL-P: no "+1 crashed"
+
+
+def test_cli_on_results_is_deterministic(results, capsys):
+    """``python -m nav.report results/`` (default out results/report), twice: the same tables."""
+    def tables():
+        report_main([str(results)])
+        capsys.readouterr()
+        out = results / "report"
+        return {p.name: p.read_text() for p in sorted(out.iterdir()) if p.suffix in (".md", ".csv")}
+
+    first, second = tables(), tables()
+    assert "learning_speed.md" in first and "table1.md" in first
+    assert first == second
+
+
+def test_report_with_only_crashed_runs(tmp_path):
+    res = tmp_path / "results" / "train" / "sac" / "s2" / "seed0"
+    res.mkdir(parents=True)
+    (res / "crashed.json").write_text(json.dumps({"exit_code": 137, "log_tail": "Killed"}))
+    make_report([tmp_path / "results"], tmp_path / "r")
+    md = (tmp_path / "r" / "table1.md").read_text()
+    assert "| S2 | – (62) | – (100) | crashed (0) |" in md and "| S2 | SAC | 0 | 137 | Killed |" in md
+    assert "no training runs" in (tmp_path / "r" / "learning_speed.md").read_text()

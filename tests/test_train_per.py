@@ -14,28 +14,15 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from test_train import make_cfg  # the tiny budget of tests/test_train.py
 from torchrl.data import TensorDictPrioritizedReplayBuffer
 
 from nav.checkpoint import load_checkpoint
 from nav.train import train
 
-ROOT = Path(__file__).resolve().parents[1]
-TINY = [  # tests/test_train.py's tiny budget
-    "scenario=s1", "device=cpu", "logger=none", "progress=false",
-    "collector.total_frames=300", "collector.frames_per_batch=100", "collector.num_workers=2",
-    "collector.envs_per_worker=2", "collector.init_random_frames=100",
-    "optim.batch_size=32", "optim.utd_ratio=0.5", "replay.size=2000", "agent.hidden=[32,32]",
-    "env.max_steps=40", "eval.every_frames=200", "eval.trials_per_target=1", "eval.final_trials_per_target=1",
-    "checkpoint.every_frames=200", "log_every_frames=100",
-]
 # no periodic evaluation (not what is tested here); last.pt keeps the replay (the default, stated anyway)
 PER_RUN = ["agent=ddpg_p", "eval.every_frames=0", "checkpoint.save_replay=true"]
 
-
-def make_cfg(*overrides):
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        return compose("train", overrides=[*TINY, *overrides])
 
 
 def saved_priorities(run_dir: Path) -> tuple[torch.Tensor, float]:
