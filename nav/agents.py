@@ -53,6 +53,7 @@ class Agent:
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     grad_clip: float | None = None
     exploration_module: torch.nn.Module | None = None  # the OU module (ddpg/pddrl), for .step() if annealed
+    params: list = field(default_factory=list)  # every optimised tensor (update() checks their gradients)
 
 
 def _get(node, key, default=None):
@@ -205,6 +206,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
         device=device,
         grad_clip=None if grad_clip is None else float(grad_clip),
         exploration_module=exploration,
+        params=[p for opt in optimizers.values() for g in opt.param_groups for p in g["params"]],
     )
 
 
@@ -223,9 +225,8 @@ def update(agent: Agent, batch: TensorDictBase) -> TensorDict:
     total.backward()
     # A NaN/inf loss or gradient must not reach the weights: Adam would spread it to every parameter and the run
     # would go on, reporting garbage. Check once per update (one host sync), skip the step if anything is bad.
-    grads = [p.grad for opt in agent.optimizers.values() for g in opt.param_groups for p in g["params"]
-             if p.grad is not None]
-    finite = bool(torch.isfinite(total)) and bool(torch.stack(torch._foreach_norm(grads)).isfinite().all())
+    grads = [p.grad for p in agent.params if p.grad is not None]
+    finite = bool(torch.isfinite(torch.stack([total.detach(), *torch._foreach_norm(grads)])).all())
     if finite:
         if agent.grad_clip is not None:
             for opt in agent.optimizers.values():

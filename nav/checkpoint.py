@@ -1,10 +1,11 @@
-"""Checkpoints: atomic writes, resume, and the checks that refuse a checkpoint that does not fit.
+"""Checkpoints: checksummed atomic writes, resume, and the checks that refuse a checkpoint that does not fit.
 
-A checkpoint is one ``torch.save`` dict::
+A checkpoint file is ``MAGIC`` (8 bytes), the SHA-256 of the payload (32 bytes), then the payload: one
+``torch.save`` dict::
 
     {"format": 1, "agent": "pdsrl_p", "algo": "pdsrl", "scenario": "s1", "cfg": {...resolved config...},
-     "frames": 12000, "updates": 11000, "state": {"loss": ..., "optim": {...}, "collector_policy": ...},
-     "rng": {...}, "replay": {...} | None, "pending_eval": ...}
+     "frames": 12000, "updates": 11000, "state": {"loss": ..., "optim": {...}},
+     "rng": {...}, "episodes": {...}, "last_eval": {...} | None, "replay": {...} | None}
 
 A run directory holds ``.hydra/config.yaml``, ``metrics.csv`` and ``checkpoints/{last,final}.pt``.
 """

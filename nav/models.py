@@ -24,8 +24,8 @@ head are drawn from U(-b, b), b = 3e-3, as in DDPG (Lillicrap et al. 2016, §7 "
 layer weights and biases of both the actor and critic were initialized from a uniform distribution
 [-3e-3, 3e-3] ... to ensure the initial outputs for the policy and value estimates were near zero") and the
 D4PG reference code. Near-zero initial pre-activations keep the actor's tanh out of saturation at the start
-(its gradient 1 - tanh^2 ~ 1) and start every critic near Q = 0 (the categorical critic near a uniform
-distribution over the atoms). The hidden layers keep torch's default init. ``None`` / 0 = torch's default
+(its gradient 1 - tanh^2 ~ 1) and start the scalar and quantile critics near Q = 0; the categorical critic
+starts near a uniform distribution over the atoms, i.e. Q ~ 90, the middle of [-20, 200]. The hidden layers keep torch's default init. ``None`` / 0 = torch's default
 init everywhere (the factories' default).
 """
 

@@ -31,6 +31,7 @@ load (``collector.learner_threads: auto``: 1 each with 2 jobs on 2 cores, which 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shlex
@@ -86,9 +87,11 @@ def plan(approaches, scenarios, seeds) -> list[Cell]:
 
 
 def run_state(run: Path, retry_crashed: bool = False) -> str:
-    """done | crashed | resume | new."""
+    """done | running (another process trains it now: ``nav.train`` holds its lock) | crashed | resume | new."""
     if (run / "summary.json").is_file():
         return "done"
+    if is_locked(run):
+        return "running"
     if (run / "crashed.json").is_file() and not retry_crashed:
         return "crashed"
     if (run / "checkpoints" / "last.pt").is_file():
@@ -127,13 +130,21 @@ def eval_steps(out: Path, approaches, seeds, scenarios, *, quick=False, python=s
     return steps
 
 
+def is_locked(run: Path) -> bool:
+    """True while a ``nav.train`` process holds ``run/.lock`` (``nav.train.RunLock``)."""
+    from nav.train import RunLock
+
+    return RunLock.held(run)
+
+
 def seconds_per_frame(out: Path) -> dict[str, float]:
-    """Measured wall seconds per frame by algorithm family, from the finished runs' summaries."""
+    """Measured wall seconds per frame by algorithm family, from the finished runs' summaries (1 / sps: the frames
+    and time of the last segment of a resumed run, so a resume does not bias it)."""
     acc: dict[str, list[float]] = {}
     for p in (out / "train").glob("*/*/seed*/summary.json"):
         s = json.loads(p.read_text())
-        if s.get("frames"):
-            acc.setdefault(s["agent"].removesuffix("_p"), []).append(s["wall_time_s"] / s["frames"])
+        if s.get("sps"):
+            acc.setdefault(s["agent"].removesuffix("_p"), []).append(1.0 / s["sps"])
     return {**PRIOR_S_PER_FRAME, **{k: sum(v) / len(v) for k, v in acc.items()}}
 
 
@@ -192,23 +203,30 @@ class Jobs:
         return ended
 
     def stop_all(self, grace_s: float = 180.0) -> None:
-        """SIGTERM every run (each checkpoints and exits); SIGKILL what is left after ``grace_s``."""
+        """SIGTERM every run (each checkpoints and exits); SIGKILL what is left after ``grace_s``. A second SIGTERM
+        meanwhile is ignored: this must finish, or the runs would outlive the sweep."""
         self.stopping = True
-        for p, _, _ in self.running.values():
-            p.send_signal(signal.SIGTERM)
-        t0 = time.monotonic()
-        while self.running and time.monotonic() - t0 < grace_s:
+        previous = signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        try:
+            for p, _, _ in self.running.values():
+                p.send_signal(signal.SIGTERM)
+            t0 = time.monotonic()
+            while self.running and time.monotonic() - t0 < grace_s:
+                self.poll()
+                time.sleep(0.5)
+            for p, _, _ in self.running.values():
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=10)
             self.poll()
-            time.sleep(0.5)
-        for p, _, _ in self.running.values():
-            os.killpg(p.pid, signal.SIGKILL)
-        self.poll()
+        finally:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def train_all(cells, out: Path, *, jobs: int, threads, deadline: float | None, quick: bool, train_args,
               retry_crashed: bool) -> dict[str, list[Cell]]:
     states = {c: run_state(c.run_dir(out), retry_crashed) for c in cells}
-    todo = [c for c in cells if states[c] in ("new", "resume")]
+    todo = [c for c in cells if states[c] in ("new", "resume")]  # "running": another sweep has it
     done0 = sum(s == "done" for s in states.values())
     pool = Jobs(out, jobs, deadline)
     spf = seconds_per_frame(out)
@@ -246,6 +264,7 @@ def train_all(cells, out: Path, *, jobs: int, threads, deadline: float | None, q
     except KeyboardInterrupt:
         tqdm.write("[nav.paper] interrupted: stopping the runs with checkpoints")
         pool.stop_all()
+        pool.finished["stopped_by_signal"] = [True]
     finally:
         bar.close()
     pool.finished["not_started"] = todo
@@ -293,8 +312,11 @@ def export_results(out: Path, results: Path, python=sys.executable) -> int:
             (dst / ".hydra").mkdir(exist_ok=True)  # nav.report finds a training run by its .hydra/config.yaml
             shutil.copy2(run / ".hydra" / "config.yaml", dst / ".hydra" / "config.yaml")
         if run.name == "seed0" and not (dst / "export" / "actor.ts").is_file():
-            subprocess.call([python, "-m", "nav.export", f"checkpoint={run}", f"out={dst / 'export'}",
-                             "--no-torch-export"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            with open(run / "export.log", "w") as log:
+                rc = subprocess.call([python, "-m", "nav.export", f"checkpoint={run}", f"out={dst / 'export'}",
+                                      "--no-torch-export"], stdout=log, stderr=subprocess.STDOUT)
+            if rc != 0:
+                tqdm.write(f"[nav.paper] export of {run} failed (rc={rc}); see {run / 'export.log'}")
         n += 1
     for ev in sorted((out / "eval").glob("*/*/*")):
         if ev.is_dir() and (ev / "summary.json").is_file():
@@ -350,7 +372,8 @@ def main(argv=None) -> int:
     if not args.skip_train:
         finished = train_all(cells, out, jobs=args.jobs, threads=threads, deadline=deadline, quick=args.quick,
                              train_args=args.train_arg, retry_crashed=args.retry_crashed)
-    failed = [] if deadline is not None and time.time() >= deadline else evaluate_all(evals, args.jobs)
+    stopped = bool(finished.get("stopped_by_signal")) or (deadline is not None and time.time() >= deadline)
+    failed = [] if stopped else evaluate_all(evals, args.jobs)  # stopping: export what finished, start nothing new
     n = export_results(out, results)
     rep = subprocess.call([sys.executable, "-m", "nav.report", str(results), "--out", str(results / "report")])
     done = sum(run_state(c.run_dir(out)) == "done" for c in cells)

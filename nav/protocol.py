@@ -299,32 +299,42 @@ def summarize(trials) -> dict:
 
 
 def write_results(out_dir, trials, summary: dict, poses=None, scenario=None) -> pathlib.Path:
-    """Write trials.csv, summary.json (atomically) and (with poses) trajectories.npz into ``out_dir`` (the
-    layout ``nav.report`` reads)."""
+    """Write trials.csv, (with poses) trajectories.npz and, last, summary.json into ``out_dir`` (the layout
+    ``nav.report`` reads). summary.json is the "done" marker (``nav.paper``), so it is written after the rest,
+    and every file atomically (temporary file + ``os.replace``): a kill mid-write leaves no half-written result."""
     from nav.viz import obstacles_to_arrays
 
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    trials.to_csv(out / "trials.csv", index=False)
-    tmp = out / ".summary.json.tmp"
-    tmp.write_text(json.dumps(jsonable(summary), indent=2))
-    os.replace(tmp, out / "summary.json")
+    _atomic(out / "trials.csv", lambda f: trials.to_csv(f, index=False))
     if poses is not None:
         extra = {}
         if scenario is not None:
             extra = obstacles_to_arrays(scenario)
             extra["targets"] = np.asarray(scenario.targets, dtype=np.float64)
             extra["start_pose"] = np.asarray(scenario.start_pose, dtype=np.float64)
-        np.savez_compressed(
-            out / "trajectories.npz",
+        _atomic(out / "trajectories.npz", lambda f: np.savez_compressed(
+            f,
             poses=np.asarray(poses, dtype=np.float32),
             steps=trials["steps"].to_numpy(),
             outcome=trials["outcome_code"].to_numpy(),
             target_index=trials["target_index"].to_numpy(),
             scenario=np.array(str(summary.get("scenario", ""))),
             **extra,
-        )
+        ))
+    _atomic(out / "summary.json", lambda f: f.write(json.dumps(jsonable(summary), indent=2).encode()))
     return out
+
+
+def _atomic(path: pathlib.Path, write) -> None:
+    """``write(binary file)`` into a temporary file beside ``path``, then ``os.replace`` it into place."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def jsonable(obj):

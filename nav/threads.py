@@ -21,12 +21,15 @@ import torch
 
 
 def _tree_cpu_seconds(proc: psutil.Process) -> float:
-    """CPU seconds (user + system) of a process and its live descendants."""
+    """CPU seconds (user + system) of a process, its live descendants and its reaped children (a child that
+    exits must not take its CPU history out of "ours" and make the others look busier)."""
     total = 0.0
     for p in [proc, *proc.children(recursive=True)]:
         try:
             t = p.cpu_times()
             total += t.user + t.system
+            if p is proc:
+                total += t.children_user + t.children_system
         except (psutil.NoSuchProcess, psutil.AccessDenied):
             pass
     return total
@@ -44,6 +47,7 @@ class AdaptiveThreads:
         self._last_sys = self._system_busy_seconds()
         self._last_own = _tree_cpu_seconds(self._proc)
         self.threads = self.cores
+        self.last_others: float | None = None  # cores the others used in the last decided window
         torch.set_num_threads(self.threads)
 
     @staticmethod
@@ -66,6 +70,7 @@ class AdaptiveThreads:
         """Re-decide the thread count if a window has passed; returns the threads in use."""
         others = self.others_busy_cores()
         if others is not None:
+            self.last_others = others
             taken = int(others + 1.0 - self.busy_threshold)  # round up from busy_threshold of a core
             want = max(1, self.cores - taken)
             if want != self.threads:

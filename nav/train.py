@@ -14,6 +14,7 @@ Outputs in the Hydra run dir: ``.hydra/config.yaml``, ``metrics.csv``, ``checkpo
 from __future__ import annotations
 
 import copy
+import fcntl
 import json
 import math
 import os
@@ -232,8 +233,10 @@ class StopSignal:
         if self.received is not None:
             os._exit(128 + signum)  # second signal: now (workers die with their parent: nav.collectors.guard)
         self.received = signum
-        tqdm.write(f"[nav.train] {signal.Signals(signum).name}: writing checkpoints/last.pt and stopping "
-                   f"(send it again to exit at once)", file=sys.stderr)
+        # os.write, not print: a handler that writes to a Python stream the loop is writing to raises
+        # "reentrant call" at an arbitrary point of the loop
+        os.write(2, f"[nav.train] {signal.Signals(signum).name}: writing checkpoints/last.pt and stopping "
+                    f"(send it again to exit at once)\n".encode())
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread
@@ -251,6 +254,42 @@ class StopSignal:
         return signal.Signals(self.received).name if self.received is not None else ""
 
 
+class RunLock:
+    """An exclusive ``flock`` on ``<run dir>/.lock`` while a process trains the run: a second trainer of the same
+    directory (a sweep started twice, a resume beside the original) is refused instead of corrupting it. The
+    kernel drops the lock when the process dies, so a crash never leaves a stale lock."""
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / ".lock"
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "a+")
+        try:
+            fcntl.flock(self._f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._f.close()
+            raise CheckpointError(f"run {run_dir} is being trained by another process right now (it holds "
+                                  f"{self.path}); wait for it, or stop it first") from None
+        self._f.seek(0)
+        self._f.truncate()
+        self._f.write(str(os.getpid()))
+        self._f.flush()
+
+    def release(self) -> None:
+        self._f.close()
+
+    @staticmethod
+    def held(run_dir: Path) -> bool:
+        path = Path(run_dir) / ".lock"
+        if not path.is_file():
+            return False
+        with open(path) as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            return False
+
+
 def train(cfg: DictConfig, run_dir: Path) -> dict:
     """Run (or resume) one training run; returns the final summary (also written to summary.json).
 
@@ -258,18 +297,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     worker starts. SIGINT/SIGTERM write ``last.pt`` and raise RunInterrupted; a diverged loss raises
     NonFiniteError naming the loss, the frame and the last good checkpoint.
     """
-    from nav.agents import make_agent, update
-    from nav.collectors import (
-        EvalAgent,
-        WorkerError,
-        env_knobs,
-        iterate,
-        make_collector,
-        update_policy_weights,
-    )
-    from nav.collectors import shutdown as shutdown_collector
     from nav.scenarios import load_scenario
-    from nav.threads import AdaptiveThreads
 
     validate_cfg(cfg)
     ckpt = None
@@ -285,7 +313,27 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     if ckpt is not None and int(ckpt["frames"]) >= total and (run_dir / "summary.json").exists():
         raise CheckpointError(f"run {run_dir} already reached total_frames={total} (at {ckpt['frames']}) and has "
                               f"its summary.json; nothing to resume")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = RunLock(run_dir)
+    try:
+        return _train(cfg, run_dir, ckpt, device, seed, scenario, total)
+    finally:
+        lock.release()
+
+
+def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, total: int) -> dict:
+    """The run itself (``train`` has validated the settings and holds the run's lock)."""
+    from nav.agents import make_agent, update
+    from nav.collectors import (
+        EvalAgent,
+        WorkerError,
+        env_knobs,
+        iterate,
+        make_collector,
+        update_policy_weights,
+    )
+    from nav.collectors import shutdown as shutdown_collector
+    from nav.threads import AdaptiveThreads
+
     seed_everything(seed)
 
     agent = make_agent(cfg, Bounded(-1.0, 1.0, shape=(2,)), device=device)
@@ -413,7 +461,16 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                         if collect_policy is not agent.policy_explore:
                             TensorDict.from_module(collect_policy).data.update_(
                                 TensorDict.from_module(agent.policy_explore).data.to("cpu"))
-                        update_policy_weights(collector)  # polls the workers while it waits for them
+                        try:
+                            update_policy_weights(collector)  # polls the workers while it waits for them
+                        except WorkerError as e:  # a worker died while the learner trained
+                            if stop.received is not None:
+                                break
+                            checkpoint("last.pt", with_replay=bool(cfg.checkpoint.save_replay))
+                            raise RuntimeError(
+                                f"a collector worker died; the run stops at {frames} frames with "
+                                f"checkpoints/last.pt saved (continue with resume={run_dir}): {e}"
+                            ) from e
                     t_train += time.perf_counter() - t1
                     pbar.update(n)
                     if threads is not None:
@@ -455,13 +512,17 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
             finally:
                 pbar.close()
                 shutdown_collector(collector, timeout_s=5.0)  # bounded: kills what does not stop
-                if evaluator.pending:
+                if stop.received is not None or sys.exc_info()[0] is not None:
+                    evaluator.cancel_queued()  # stopping or failing: no new evaluation, the checkpoint first
+                else:
                     evaluator.wait()
             checkpoint("last.pt", with_replay=bool(cfg.checkpoint.save_replay))
             if stop.received is not None:
+                evaluator.wait(timeout=10.0, raise_errors=False)
                 metrics_csv.close()
                 raise RunInterrupted(stop.name, 128 + stop.received, frames, run_dir)
-            checkpoint("final.pt", with_replay=False)
+    if not (run_dir / "checkpoints" / "final.pt").exists():  # also a run resumed after its last batch
+        checkpoint("final.pt", with_replay=False)
 
     # Final evaluation: the paper protocol (4 targets x final_trials_per_target), synchronously. A run resumed
     # after its last checkpoint (interrupted during this evaluation) comes straight here.

@@ -257,3 +257,19 @@ def test_resume_after_final_checkpoint_only_evaluates(tmp_path):
     assert s["frames"] == 300 and (tmp_path / "summary.json").exists() and not math.isnan(s["final_eval"]["success"])
     with pytest.raises(CheckpointError, match="nothing to resume"):
         train(make_cfg("agent=ddpg", "eval.every_frames=0", f"resume={tmp_path}"), tmp_path / "x")
+
+
+def test_a_run_dir_has_one_trainer_at_a_time(tmp_path):
+    """A second trainer of the same run dir (a sweep started twice) is refused while the first holds the lock."""
+    from nav import paper
+    from nav.train import RunLock
+
+    assert not RunLock.held(tmp_path)
+    lock = RunLock(tmp_path)
+    try:
+        assert RunLock.held(tmp_path) and paper.run_state(tmp_path) == "running"
+        with pytest.raises(CheckpointError, match="being trained by another process"):
+            train(make_cfg("agent=ddpg"), tmp_path)
+    finally:
+        lock.release()
+    assert not RunLock.held(tmp_path) and paper.run_state(tmp_path) == "new"

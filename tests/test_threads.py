@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -34,14 +35,24 @@ def test_decision_follows_the_other_processes_load(monkeypatch):
         torch.set_num_threads(prev)
 
 
-def test_a_busy_neighbour_takes_a_core():
-    """A real busy process beside us: the next decision leaves it a core (whatever else the machine runs)."""
+def test_a_busy_neighbour_is_counted():
+    """A real busy process beside us shows as about one more busy core than before it started (whatever else
+    the machine runs), and the decision leaves it that core."""
     prev = torch.get_num_threads()
-    hog = subprocess.Popen([sys.executable, "-c", "import time\nt = time.time()\nwhile time.time() - t < 20: pass"])
     try:
         at = nt.AdaptiveThreads(every_s=1.0, cores=2)
-        time.sleep(1.5)
-        assert at.tick() == 1
+        time.sleep(1.2)
+        before = at.others_busy_cores()
+        hog = subprocess.Popen([sys.executable, "-c", "import time\nt = time.time()\nwhile time.time() - t < 20: pass"])
+        try:
+            time.sleep(0.5)
+            at.others_busy_cores()  # restart the window with the hog running
+            time.sleep(1.5)
+            assert at.tick() == 1
+            # bounded by what the machine has: on a saturated one the hog only takes a share of busy cores
+            capacity = os.cpu_count() or 1
+            assert at.last_others >= min(before + 0.5, capacity - 1.0), (before, at.last_others)
+        finally:
+            hog.kill()
     finally:
-        hog.kill()
         torch.set_num_threads(prev)

@@ -25,6 +25,7 @@ TINY = [
     "optim.batch_size=32", "optim.utd_ratio=0.5", "replay.size=2000", "agent.hidden=[32,32]",
     "env.max_steps=40", "eval.every_frames=200", "eval.trials_per_target=1", "eval.final_trials_per_target=1",
     "checkpoint.every_frames=200", "log_every_frames=100",
+    "collector.learner_threads=1",  # fixed: the auto thread count follows the machine's load, and sums with it
 ]
 
 

@@ -116,13 +116,21 @@ class EvalAgent:
             err, self._error = self._error, None
             raise RuntimeError(f"the evaluation agent failed: {type(err).__name__}: {err}") from err
 
-    def wait(self) -> dict | None:
-        """Block until the running and the queued evaluation (if any) end; return the latest result."""
+    def wait(self, timeout: float | None = None, raise_errors: bool = True) -> dict | None:
+        """Block until the running and the queued evaluation (if any) end, at most ``timeout`` seconds (the
+        thread is a daemon: one still running then is abandoned); return the latest result. ``raise_errors``:
+        re-raise an evaluation's failure (off on the way out of an interrupted or failed run)."""
         thread = self._thread
         if thread is not None:
-            thread.join()
-        self._raise_if_failed()
+            thread.join(timeout)
+        if raise_errors:
+            self._raise_if_failed()
         return self._result
+
+    def cancel_queued(self) -> None:
+        """Drop a queued snapshot (a stopping run does not start another evaluation)."""
+        with self._lock:
+            self._queued = None
 
 
 def _copy_weights(dst, src) -> None:

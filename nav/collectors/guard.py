@@ -282,9 +282,11 @@ def watch_parent(parent_pid: int, pdeathsig: bool = True, poll_s: float = 0.5) -
     parent that died before the prctl). PDEATHSIG fires when the *thread* that started the worker ends, so the
     parent passes ``pdeathsig=False`` unless it starts workers from its main thread.
     """
-    # Ctrl-C in a terminal reaches the whole process group: the parent stops the run (checkpoint, then shutdown),
-    # so a worker must not die of it mid-batch (nav.train.StopSignal)
+    # Ctrl-C in a terminal reaches the whole process group, and a scheduler's SIGTERM (scancel, systemd) every
+    # process of the job: the parent stops the run (checkpoint, then shutdown), so a worker must not die of them
+    # mid-batch (nav.train.StopSignal). It still dies with its parent (below) and on shutdown (SIGKILL).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if pdeathsig and sys.platform.startswith("linux"):
         with contextlib.suppress(Exception):
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)

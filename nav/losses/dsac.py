@@ -163,7 +163,8 @@ class DSACLoss(NavSACLoss):
         with torch.no_grad():
             batch_std = std.mean(-1)
             ms = torch.where(self.mean_std < 0, batch_std, (1 - self.tau_b) * self.mean_std + self.tau_b * batch_std)
-            self.mean_std.copy_(ms)
+            if bool(torch.isfinite(ms).all()):  # one bad batch (skipped by nav.agents.update) must not stick here
+                self.mean_std.copy_(ms)
             next_td, next_log_prob = self._next_sample(tensordict)
             q_n, std_n = self._gauss(self._critic_out(next_td, self.target_qvalue_network_params))  # [C, B]
             z_n = q_n + std_n * torch.randn_like(std_n)
