@@ -521,7 +521,8 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
                 evaluator.wait(timeout=10.0, raise_errors=False)
                 metrics_csv.close()
                 raise RunInterrupted(stop.name, 128 + stop.received, frames, run_dir)
-    if not (run_dir / "checkpoints" / "final.pt").exists():  # also a run resumed after its last batch
+        checkpoint("final.pt", with_replay=False)
+    elif not (run_dir / "checkpoints" / "final.pt").exists():  # resumed after its last batch, before final.pt
         checkpoint("final.pt", with_replay=False)
 
     # Final evaluation: the paper protocol (4 targets x final_trials_per_target), synchronously. A run resumed

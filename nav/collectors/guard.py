@@ -84,19 +84,26 @@ def _state(proc) -> tuple[bool, bool, int | None]:
 
 
 def worker_failure(collector) -> tuple[int, int | None] | None:
-    """``(index, exitcode)`` of the first worker that is no longer running, else None.
+    """``(index, exitcode)`` of a worker that is no longer running (a non-zero exit first), else None.
 
     Any exit counts, code 0 included: until :func:`shutdown`, a worker only exits on a failure. Workers torchrl
     closed itself (the healthy ones it terminates once another failed) are skipped, so the one that failed is
     named; when every dead worker is closed the index is unknown (-1).
     """
-    closed = False
+    closed, dead = False, []
     for i, p in enumerate(_procs(collector)):
         alive, was_closed, code = _state(p)
         if was_closed:
             closed = True
         elif not alive:
+            dead.append((i, code))
+    # a failed worker exits non-zero; a healthy one torchrl stopped after the failure (not always closed, under
+    # load) exits 0: name the failed one
+    for i, code in dead:
+        if code != 0:
             return i, code
+    if dead:
+        return dead[0]
     return (-1, None) if closed else None
 
 
