@@ -55,7 +55,7 @@ def worker(algo: str, seconds: float, threads: int) -> None:
     while time.perf_counter() - t0 < seconds:
         update(agent, b.clone())
         n += 1
-        if adaptive is not None and n % 10 == 0:
+        if adaptive is not None:
             adaptive.tick()
     print(json.dumps({"updates_per_s": n / (time.perf_counter() - t0)}))
 
@@ -75,12 +75,13 @@ def main() -> None:
     ap.add_argument("--algo", default="pddrl")
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--cases", nargs="+", default=[c[0] for c in CASES], help="a subset of the cases")
     a = ap.parse_args()
     if a.worker:
         worker(a.algo, a.seconds, a.threads)
         return
     out = {"algo": a.algo, "seconds": a.seconds, "cpus": os.cpu_count()}
-    for name, threads, policy in CASES:
+    for name, threads, policy in [c for c in CASES if c[0] in a.cases]:
         for procs in (1, 2):
             ups = run_case(a.algo, a.seconds, threads, policy, procs)
             out[f"{name} x{procs}"] = ups

@@ -36,19 +36,29 @@ def _tree_cpu_seconds(proc: psutil.Process) -> float:
 
 
 class AdaptiveThreads:
-    """``tick()`` between training phases; it calls ``torch.set_num_threads`` when the load asks for it."""
+    """``tick()`` after every update (a clock read unless ``every_s`` has passed); it calls
+    ``torch.set_num_threads`` when the load asks for it."""
 
-    def __init__(self, every_s: float = 5.0, cores: int | None = None, busy_threshold: float = 0.5):
+    def __init__(self, every_s: float = 5.0, cores: int | None = None, busy_threshold: float = 0.5,
+                 first_sample_s: float = 0.5):
         self.every_s = float(every_s)
         self.cores = int(cores or len(os.sched_getaffinity(0)))
         self.busy_threshold = float(busy_threshold)  # a core counts as taken once others use this much of it
         self._proc = psutil.Process()
+        self.threads = self.cores
+        self.last_others: float | None = None  # cores the others used in the last decided window
+        # the first decision comes from a short sample before any update: starting at every core beside a busy
+        # neighbour would spend the first window in the collapse (measured: 10 updates in 4.7 s)
+        every, self.every_s = self.every_s, float(first_sample_s)
         self._last_t = time.monotonic()
         self._last_sys = self._system_busy_seconds()
         self._last_own = _tree_cpu_seconds(self._proc)
-        self.threads = self.cores
-        self.last_others: float | None = None  # cores the others used in the last decided window
-        torch.set_num_threads(self.threads)
+        time.sleep(first_sample_s)
+        self.threads = -1
+        if self.tick() < 1:  # no window measured (a clock that did not move): every core
+            self.threads = self.cores
+            torch.set_num_threads(self.cores)
+        self.every_s = every
 
     @staticmethod
     def _system_busy_seconds() -> float:

@@ -456,6 +456,8 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
                             acc = m if acc is None else acc + m
                             acc_n += 1
                             updates += 1
+                            if threads is not None:
+                                threads.tick()  # a clock read; re-decides every 5 s (nav.threads)
                             if stop.received is not None:
                                 break  # finish the current update, then stop
                         if collect_policy is not agent.policy_explore:
@@ -473,8 +475,6 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
                             ) from e
                     t_train += time.perf_counter() - t1
                     pbar.update(n)
-                    if threads is not None:
-                        threads.tick()
 
                     if every_eval and frames >= next_eval:
                         evaluator.trigger(agent.policy_eval, frames)  # queued if one is running (counted if dropped)

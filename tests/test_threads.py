@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import psutil
 import torch
 
 from nav import threads as nt
@@ -43,7 +44,11 @@ def test_a_busy_neighbour_is_counted():
         at = nt.AdaptiveThreads(every_s=1.0, cores=2)
         time.sleep(1.2)
         before = at.others_busy_cores()
-        hog = subprocess.Popen([sys.executable, "-c", "import time\nt = time.time()\nwhile time.time() - t < 20: pass"])
+        # not our descendant (a child would count as ours, like the collector workers): sh starts it and exits
+        code = "import time\nt = time.time()\nwhile time.time() - t < 20: pass"
+        out = subprocess.run(["sh", "-c", f'"{sys.executable}" -c "{code}" >/dev/null 2>&1 & echo $!'],
+                             capture_output=True, text=True, check=True)
+        hog = psutil.Process(int(out.stdout.strip()))
         try:
             time.sleep(0.5)
             at.others_busy_cores()  # restart the window with the hog running
