@@ -1,14 +1,24 @@
-"""Learner throughput: updates/s of the four agents at batch 256, next to a plain-torch SAC update.
+"""Learner throughput: updates/s of the four agents at batch 256 under each precision / compile setting, next to a
+plain-torch SAC update run under the same setting.
 
-Usage: python experiments/bench_learner.py [--quick] [--batch 256] [--devices cpu,cuda]
+Usage: python experiments/bench_learner.py [--quick] [--batch 256] [--devices cpu1,cpu2,cuda]
+                                           [--settings fp32_eager,bf16_eager,bf16_kernels,bf16_update]
+                                           [--compile-probe]
 
-For each device (CPU with 1 and 2 intra-op threads; CUDA when present) it times ``nav.agents.update`` for
-ddpg, sac, pddrl, pdsrl (paper-size nets, 3 x 256, synthetic n-step batches) and ``PlainSAC.update``, a
-self-contained SAC update written in plain torch below (same networks, twin critics, auto alpha, l2 critic
-loss, soft target update with fused ``torch._foreach_lerp_``; torch's default Adam, CleanRL-style) measured
-in the same run. Updates/s are the best of several interleaved rounds; ``sac_ours_over_plain`` is the median
-over rounds of ours / plain timed back to back (robust to the speed drifts of a shared machine). The last
-line is one JSON object with every figure (target: sac_ours_over_plain >= 0.95).
+Settings (``optim.precision`` / ``optim.compile``, nav.agents): fp32_eager (the old default), bf16_eager,
+bf16_kernels (the default on a CPU with AMX / AVX512-BF16: ``compile: auto`` = kernels), bf16_update (the whole
+update compiled, two fullgraph graphs). For each device (CPU with 1 and 2 intra-op threads; CUDA when present)
+it times ``nav.agents.update`` for ddpg, sac, pddrl, pdsrl (paper-size nets, 3 x 256, synthetic n-step batches)
+and ``PlainSAC.update``, a self-contained SAC update in plain torch below (same networks, twin critics, auto
+alpha, l2 critic loss, soft target update with fused ``torch._foreach_lerp_``; CleanRL-style), autocast and
+compiled like ours. All candidates are built (and compiled) first, then timed in interleaved rounds; updates/s
+is the best round; every ratio is the median over rounds of two candidates timed in the same round (robust to
+the speed drifts of a shared machine): ``speedup`` = setting / fp32_eager per algorithm, ``pdsrl_over_sac``,
+``sac_ours_over_plain``. The last line is one JSON object with every figure.
+
+``--compile-probe`` times one op pair eagerly and compiled (inductor), which explains why the whole-update
+compile does not pay on this CPU: a kernel that stores a 1-byte mask (ReLU's backward mask) is far slower
+compiled than eager, while float outputs are faster compiled.
 """
 
 from __future__ import annotations
@@ -31,6 +41,7 @@ from torchrl.data import Bounded
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from nav.agents import make_agent, update  # noqa: E402
+from nav.precision import autocast, fp32_output  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 OBS, ACT = 26, 2
@@ -77,9 +88,12 @@ def mlp(i, o, h=(256, 256, 256)):
 class PlainSAC:
     """Reference SAC update in plain torch (Haarnoja et al. 2018 v2, CleanRL-style), same maths as ours."""
 
-    def __init__(self, device, gamma=0.99, tau=1e-3, lr=5e-4, target_entropy=-2.0):
+    def __init__(self, device, gamma=0.99, tau=1e-3, lr=5e-4, target_entropy=-2.0, precision="fp32"):
         self.actor = mlp(OBS, 2 * ACT).to(device)
         self.q1, self.q2 = mlp(OBS + ACT, 1).to(device), mlp(OBS + ACT, 1).to(device)
+        for net in (self.actor, self.q1, self.q2):  # output layers in fp32 under autocast, as ours (nav.precision)
+            fp32_output(net[-1])
+        self.device, self.precision = torch.device(device), precision
         self.q1_t, self.q2_t = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
         for p in [*self.q1_t.parameters(), *self.q2_t.parameters()]:
             p.requires_grad_(False)
@@ -102,6 +116,19 @@ class PlainSAC:
         return a, logp
 
     def update(self, td):
+        with autocast(self.device, self.precision):
+            losses, td_error = self.losses(td)
+        for o in (self.opt_q, self.opt_actor, self.opt_alpha):
+            o.zero_grad(set_to_none=True)
+        sum(losses).backward()
+        for o in (self.opt_q, self.opt_actor, self.opt_alpha):
+            o.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(self.tgt, self.src, self.tau)
+        td.set("td_error", td_error)
+        return losses[0].detach()
+
+    def losses(self, td):
         obs, act = td["observation"], td["action"]
         nobs, r = td["next", "observation"], td["next", "reward"].squeeze(-1)
         w = td["priority_weight"]
@@ -126,15 +153,7 @@ class PlainSAC:
             p.requires_grad_(True)
         loss_pi = (alpha * logp - qa).mean()
         loss_alpha = (-self.log_alpha * (logp.detach() + self.target_entropy)).mean()
-        for o in (self.opt_q, self.opt_actor, self.opt_alpha):
-            o.zero_grad(set_to_none=True)
-        (loss_q + loss_pi + loss_alpha).backward()
-        for o in (self.opt_q, self.opt_actor, self.opt_alpha):
-            o.step()
-        with torch.no_grad():
-            torch._foreach_lerp_(self.tgt, self.src, self.tau)
-        td.set("td_error", td_error)
-        return loss_q.detach()
+        return (loss_q, loss_pi, loss_alpha), td_error
 
 
 # ------------------------------------------------------------------------------------------------- timing
@@ -161,50 +180,111 @@ def best_rate(fns: dict, n: int, repeats: int, device) -> tuple[dict, list[dict]
     return best, rounds
 
 
-def bench_device(device: torch.device, B: int, n: int, repeats: int) -> dict:
+ALGOS = ("ddpg", "sac", "pddrl", "pdsrl")
+SETTINGS = {  # name: (optim.precision, optim.compile)
+    "fp32_eager": ("fp32", False),
+    "bf16_eager": ("bf16", False),
+    "bf16_kernels": ("bf16", "kernels"),
+    "bf16_update": ("bf16", "update"),
+}
+
+
+def build(device: torch.device, B: int, settings: list[str]) -> dict:
+    """Every (setting, algorithm) candidate and the plain SAC per setting, warmed up (and so compiled)."""
     spec = Bounded(-torch.ones(ACT), torch.ones(ACT), (ACT,))
     fns = {}
-    for algo in ("ddpg", "sac", "pddrl", "pdsrl"):
-        agent = make_agent(load_cfg(algo), spec, device=device)
-        td = batch(B, device)
-        fns[algo] = lambda agent=agent, td=td: update(agent, td)
-    plain = PlainSAC(device)
-    td_plain = batch(B, device)
-    fns["sac_plain"] = lambda: plain.update(td_plain)
-    for fn in fns.values():  # warm-up (allocator, lazy init, cuBLAS)
+    for name in settings:
+        precision, comp = SETTINGS[name]
+        for algo in ALGOS:
+            cfg = load_cfg(algo)
+            cfg.optim.precision, cfg.optim.compile = precision, comp
+            agent = make_agent(cfg, spec, device=device)
+            td = batch(B, device)
+            fns[f"{name}/{algo}"] = lambda agent=agent, td=td: update(agent, td)
+        plain = PlainSAC(device, precision=precision)
+        step = torch.compile(plain.update, dynamic=False) if comp == "update" else plain.update
+        td_plain = batch(B, device)
+        fns[f"{name}/sac_plain"] = lambda step=step, td=td_plain: step(td)
+    for key, fn in fns.items():  # warm-up: allocator, lazy init, cuBLAS, and compilation
+        t = time.perf_counter()
         for _ in range(5):
             fn()
+        print(f"  built {key} ({time.perf_counter() - t:.1f} s)", flush=True)
+    return fns
+
+
+def bench_device(device: torch.device, fns: dict, settings: list[str], n: int, repeats: int) -> dict:
     rates, rounds = best_rate(fns, n, repeats, device)
-    out = {k: round(v, 2) for k, v in rates.items()}
-    # the ratio of record: median over rounds of ours / plain timed back to back
-    out["sac_ours_over_plain"] = round(statistics.median(r["sac"] / r["sac_plain"] for r in rounds), 3)
+
+    def ratio(a, b):  # median over rounds of a / b timed in the same round
+        return round(statistics.median(r[a] / r[b] for r in rounds), 3)
+
+    out = {name: {k.split("/")[1]: round(v, 2) for k, v in rates.items() if k.startswith(name + "/")} for name in settings}
+    for name in settings:
+        o = out[name]
+        o["sac_ours_over_plain"] = ratio(f"{name}/sac", f"{name}/sac_plain")
+        o["pdsrl_over_sac"] = ratio(f"{name}/pdsrl", f"{name}/sac")
+        if "fp32_eager" in settings and name != "fp32_eager":
+            o["speedup"] = {a: ratio(f"{name}/{a}", f"fp32_eager/{a}") for a in (*ALGOS, "sac_plain")}
+    return out
+
+
+def compile_probe(threads: int = 1) -> dict:
+    """us per call of three elementwise ops on a [2, 256, 256] fp32 tensor, eager and inductor-compiled."""
+    torch.set_num_threads(threads)
+    x = torch.randn(2, 256, 256)
+    ops = {"relu_float_out": lambda x: torch.relu(x + 1.0), "mask_bool_out": lambda x: x <= 0,
+           "mask_float_out": lambda x: (x <= 0).float()}
+    out = {}
+    for name, f in ops.items():
+        cf = torch.compile(f, fullgraph=True, dynamic=False)
+        cf(x)
+        for tag, fn in (("eager", f), ("compiled", cf)):
+            for _ in range(20):
+                fn(x)
+            t = time.perf_counter()
+            for _ in range(500):
+                fn(x)
+            out[f"{name}_{tag}_us"] = round((time.perf_counter() - t) / 500 * 1e6, 1)
     return out
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="short run (few updates, 2 repeats)")
+    ap.add_argument("--quick", action="store_true", help="short run (few updates, 3 rounds)")
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--devices", default="cpu1,cpu2,cuda", help="comma list of cpu1, cpu2, cuda")
+    ap.add_argument("--settings", default=",".join(SETTINGS), help=f"comma list of {', '.join(SETTINGS)}")
+    ap.add_argument("--compile-probe", action="store_true", help="also time eager vs compiled mask / float stores")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
-    n, repeats = (10, 3) if args.quick else (20, 12)
+    settings = args.settings.split(",")
+    for name in settings:
+        if name not in SETTINGS:
+            raise SystemExit(f"unknown setting {name!r}: expected one of {', '.join(SETTINGS)}")
+    n, repeats = (10, 3) if args.quick else (20, 8)
     results = {"batch": args.batch, "torch": torch.__version__}
+    cpu_fns = None
     for dev in args.devices.split(","):
         if dev.startswith("cpu"):
             threads = int(dev[3:] or 1)
             torch.set_num_threads(threads)
-            r = bench_device(torch.device("cpu"), args.batch, n, repeats)
+            cpu_fns = cpu_fns or build(torch.device("cpu"), args.batch, settings)  # compiled once, timed per count
+            r = bench_device(torch.device("cpu"), cpu_fns, settings, n, repeats)
             key = f"cpu_{threads}t"
         elif dev == "cuda":
             if not torch.cuda.is_available():
                 continue
-            r = bench_device(torch.device("cuda"), args.batch, max(n, 50), repeats)
+            fns = build(torch.device("cuda"), args.batch, settings)
+            r = bench_device(torch.device("cuda"), fns, settings, max(n, 50), repeats)
             key = "cuda"
         else:
             raise SystemExit(f"unknown device {dev!r}")
         results[key] = r
-        print(key, r, flush=True)
+        print(key, json.dumps(r), flush=True)
+    if args.compile_probe:
+        results["compile_probe_1t"] = compile_probe(1)
+        print("compile_probe_1t", results["compile_probe_1t"], flush=True)
     print(json.dumps(results))
 
 

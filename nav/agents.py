@@ -13,17 +13,38 @@ the last layer of every actor and critic is drawn from U(+-3e-3) (Lillicrap et a
 The losses are built so that each gradient reaches only its own parameters (the actor losses read detached
 critic params, the critic targets are computed under no_grad, alpha's loss reads a detached log-prob; the
 tests check it), so one backward of the summed losses equals separate backwards, at the cost of one.
+
+Speed (``optim.precision``, ``optim.compile``; measured in ``experiments/bench_learner.py``, README "Learner speed"):
+- ``precision: bf16`` runs the network forwards under bf16 autocast with fp32 master weights, fp32 optimiser
+  state, fp32 network outputs and fp32 losses (``nav.precision``); ``auto`` picks bf16 where the hardware has
+  bf16 units.
+- ``compile: kernels`` compiles the loss kernels that are long chains of elementwise ops over big tensors, where
+  eager PyTorch makes one memory pass per op: the quantile Huber loss of PDSRL ([2, 256, 51, 51] pairs per
+  batch; half of PDSRL's eager update time). Inductor fuses each into one pass forward and one backward.
+- ``compile: update`` compiles the whole update as two graphs, each ``fullgraph=True`` (a graph break is an
+  error, not a silent slow path): the loss forward (its backward is AOTAutograd's compiled backward) and the
+  optimiser steps + soft target update (``_step(raw=True)``). Between them sits the one host sync of the NaN/inf
+  check, which decides whether the step is applied. The replay sampling stays outside (torchrl's C++ sum tree).
+  On this CPU (torch 2.14.1, inductor C++ backend) it is *slower* than eager: inductor's kernels that store
+  1-byte masks (ReLU's backward mask) run ~20x slower than eager's (bench_learner's ``--compile-probe``).
+- ``compile: auto`` = ``kernels`` where inductor can build kernels (a C++ compiler on PATH, or CUDA), else
+  ``false``; if compiling fails it warns and runs eager. Compilation happens at the first update.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
+import shutil
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.objectives import SoftUpdate, ValueEstimators
+from torchrl.objectives import ValueEstimators
 
 from nav.exploration import make_ou_module
 from nav.losses import D4PGLoss, DSACLoss, NavDDPGLoss, NavSACLoss
@@ -35,6 +56,8 @@ from nav.models import (
     make_quantile_critic,
     unbatched_action_spec,
 )
+from nav.precision import autocast, resolve_precision
+from nav.target import FusedSoftUpdate
 
 ALGOS = ("ddpg", "sac", "pddrl", "pdsrl")
 
@@ -46,7 +69,7 @@ class Agent:
     policy_explore: TensorDictModule
     policy_eval: TensorDictModule
     loss_module: torch.nn.Module
-    target_updater: SoftUpdate
+    target_updater: FusedSoftUpdate
     optimizers: dict[str, torch.optim.Optimizer]
     n_steps: int
     gamma: float
@@ -54,6 +77,13 @@ class Agent:
     grad_clip: float | None = None
     exploration_module: torch.nn.Module | None = None  # the OU module (ddpg/pddrl), for .step() if annealed
     params: list = field(default_factory=list)  # every optimised tensor (update() checks their gradients)
+    precision: str = "fp32"  # resolved optim.precision: bf16 | fp32 (nav.precision)
+    compile: str | None = None  # resolved optim.compile: None (eager) | "kernels" | "update"
+    compile_fallback: bool = False  # optim.compile=auto: a compilation failure warns and runs eager
+    # the two halves of update(): eager functions, or their torch.compile'd versions after the first update
+    forward_fn: Callable | None = None
+    step_fn: Callable | None = None
+    compiled: bool = False
 
 
 def _get(node, key, default=None):
@@ -171,7 +201,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
             groups["alpha"] = [loss.log_alpha]
 
     loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
-    target_updater = SoftUpdate(loss, tau=float(a.tau))
+    target_updater = FusedSoftUpdate(loss, tau=float(a.tau))
 
     lr = float(_get(o, "lr", 5e-4))
     lrs = {
@@ -193,7 +223,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
             foreach=bool(_get(o, "foreach", True)),
         )
     grad_clip = o.get("grad_clip", None)
-    return Agent(
+    agent = Agent(
         name=str(_get(a, "name", algo)),
         algo=algo,
         policy_explore=policy_explore,
@@ -207,38 +237,39 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
         grad_clip=None if grad_clip is None else float(grad_clip),
         exploration_module=exploration,
         params=[p for opt in optimizers.values() for g in opt.param_groups for p in g["params"]],
+        precision=resolve_precision(_get(o, "precision", "fp32"), device),
     )
+    agent.compile, agent.compile_fallback = resolve_compile(o.get("compile", False), device)
+    _eager(agent)
+    return agent
 
 
-def update(agent: Agent, batch: TensorDictBase) -> TensorDict:
-    """One gradient step of every optimiser + one soft target update; writes "td_error" [B] into ``batch``.
+COMPILE_MODES = ("kernels", "update")
 
-    Returns detached scalar metrics: loss_actor, loss_value, (loss_alpha, alpha, entropy for sac/pdsrl),
-    q_mean / target_q_mean where the loss reports them, td_error_mean, and ``finite`` (bool): False when a loss
-    or a gradient was NaN/inf, in which case no optimiser step and no target update were made.
-    """
-    work = batch if batch.device == agent.device else batch.to(agent.device)
-    losses = agent.loss_module(work)
+
+def resolve_compile(value, device: torch.device) -> tuple[str | None, bool]:
+    """``optim.compile`` -> (mode, fallback). false / null -> (None, False); kernels | update -> (mode, False);
+    true -> ("update", False); auto -> ("kernels", True) where inductor can build kernels (CUDA, or a C++
+    compiler on PATH for its CPU backend), else (None, False)."""
+    if value is None or value is False:
+        return None, False
+    if value is True:
+        return "update", False
+    if value == "auto":
+        if device.type == "cuda" or any(shutil.which(c) for c in ("g++", "c++", "clang++")):
+            return "kernels", True
+        return None, False
+    if value in COMPILE_MODES:
+        return str(value), False
+    raise ValueError(f"optim.compile={value!r} is not one of false, kernels, update, true (= update), auto")
+
+
+def _forward(agent: Agent, work: TensorDictBase) -> tuple[torch.Tensor, TensorDict]:
+    """Losses of one batch (network forwards under the agent's autocast) -> (summed loss, detached metrics).
+    Writes "td_error" [B] into ``work``. The first half of ``update``; compiled when ``agent.compile``."""
+    with autocast(agent.device, agent.precision):
+        losses = agent.loss_module(work)
     total = sum(v for k, v in losses.items() if k.startswith("loss_"))
-    for opt in agent.optimizers.values():
-        opt.zero_grad(set_to_none=True)
-    total.backward()
-    # A NaN/inf loss or gradient must not reach the weights: Adam would spread it to every parameter and the run
-    # would go on, reporting garbage. Check once per update (one host sync), skip the step if anything is bad.
-    grads = [p.grad for p in agent.params if p.grad is not None]
-    finite = bool(torch.isfinite(torch.stack([total.detach(), *torch._foreach_norm(grads)])).all())
-    if finite:
-        if agent.grad_clip is not None:
-            for opt in agent.optimizers.values():
-                torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], agent.grad_clip)
-        for opt in agent.optimizers.values():
-            opt.step()
-        agent.target_updater.step()
-    else:
-        for opt in agent.optimizers.values():
-            opt.zero_grad(set_to_none=True)
-    if work is not batch:
-        batch.set("td_error", work.get("td_error").to(batch.device))
     metrics = {}
     with torch.no_grad():
         for k, v in losses.items():
@@ -250,5 +281,105 @@ def update(agent: Agent, batch: TensorDictBase) -> TensorDict:
         if "pred_value" in losses.keys():
             metrics["q_mean"] = losses["pred_value"].detach().mean()
             metrics["target_q_mean"] = losses["target_value"].detach().mean()
+    return total, TensorDict(metrics, batch_size=[])
+
+
+def _step(agent: Agent, raw: bool = False) -> None:
+    """Gradient clipping (per optimiser), every optimiser's step and the soft target update: the second half of
+    ``update``, run only when the gradients are finite; compiled when ``agent.compile``.
+
+    ``raw``: call each optimiser's own ``step`` without the wrappers torch puts around it (``inspect.unwrap``:
+    the profiler hook and ``_use_grad``, which calls ``torch._dynamo.graph_break()`` on entry and exit,
+    pytorch/pytorch#104053), under the ``no_grad`` those wrappers would set. Same maths; it lets the three
+    optimisers and the soft update compile into one graph. Optimiser hooks do not run (we register none).
+    """
+    if agent.grad_clip is not None:
+        for opt in agent.optimizers.values():
+            torch.nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], agent.grad_clip)
+    with torch.no_grad():
+        for opt in agent.optimizers.values():
+            inspect.unwrap(type(opt).step)(opt) if raw else opt.step()
+    agent.target_updater.step()
+
+
+def _compile(agent: Agent) -> None:
+    """Compile what ``agent.compile`` names (lazily: the kernels compile at their first call). CPU kernels run on
+    one thread (``cpp.threads = 1``): inductor bakes the thread count into each kernel at compile time, while
+    ``nav.threads.AdaptiveThreads`` changes it during the run; the matmuls (oneDNN / BLAS calls) still use every
+    thread the learner has."""
+    if agent.device.type == "cpu":
+        import torch._inductor.config as inductor_config
+
+        inductor_config.cpp.threads = 1
+    _ = agent.loss_module.in_keys  # torchrl builds some losses' in_keys lazily: build them now, not inside the trace
+    if agent.compile == "kernels":
+        if hasattr(agent.loss_module, "compile_kernels"):
+            agent.loss_module.compile_kernels()
+    else:
+
+        def forward(work):  # closures, not partials: a frame (and a guard set) of its own for each half
+            return _forward(agent, work)
+
+        def step():
+            return _step(agent, raw=True)
+
+        agent.forward_fn = torch.compile(forward, fullgraph=True, dynamic=False)
+        agent.step_fn = torch.compile(step, fullgraph=True, dynamic=False)
+    agent.compiled = True
+
+
+def _eager(agent: Agent) -> None:
+    agent.forward_fn = functools.partial(_forward, agent)
+    agent.step_fn = functools.partial(_step, agent)
+    if hasattr(agent.loss_module, "eager_kernels"):
+        agent.loss_module.eager_kernels()
+    agent.compiled = False
+
+
+def update(agent: Agent, batch: TensorDictBase) -> TensorDict:
+    """One gradient step of every optimiser + one soft target update; writes "td_error" [B] into ``batch``.
+
+    Returns detached scalar metrics: loss_actor, loss_value, (loss_alpha, alpha, entropy for sac/pdsrl),
+    q_mean / target_q_mean where the loss reports them, td_error_mean, and ``finite`` (bool): False when a loss
+    or a gradient was NaN/inf, in which case no optimiser step and no target update were made.
+
+    With ``agent.compile`` the first call compiles (``_compile``). With ``compile: auto`` a compilation failure
+    warns and the update runs eager from then on (``fullgraph=True`` fails while tracing, before anything runs).
+    """
+    if agent.compile and not agent.compiled:
+        _compile(agent)
+        if agent.compile_fallback:
+            try:
+                return _update(agent, batch)
+            except Exception as e:  # noqa: BLE001 - any inductor / toolchain failure: eager is always correct
+                warnings.warn(
+                    f"optim.compile=auto: torch.compile failed ({type(e).__name__}: {e}); running eager", stacklevel=2
+                )
+                agent.compile = None
+                _eager(agent)
+    return _update(agent, batch)
+
+
+def _update(agent: Agent, batch: TensorDictBase) -> TensorDict:
+    """The body of ``update``."""
+    # "td_error" is written by the loss: without it every batch has the same keys (one compiled graph, no
+    # recompiles); exclude is a shallow view, the tensors are shared
+    work = batch.exclude("td_error")
+    if work.device != agent.device:
+        work = work.to(agent.device)
+    total, metrics = agent.forward_fn(work)
+    for opt in agent.optimizers.values():
+        opt.zero_grad(set_to_none=True)
+    total.backward()
+    # A NaN/inf loss or gradient must not reach the weights: Adam would spread it to every parameter and the run
+    # would go on, reporting garbage. Check once per update (one host sync), skip the step if anything is bad.
+    grads = [p.grad for p in agent.params if p.grad is not None]
+    finite = bool(torch.isfinite(torch.stack([total.detach(), *torch._foreach_norm(grads)])).all())
+    if finite:
+        agent.step_fn()
+    else:
+        for opt in agent.optimizers.values():
+            opt.zero_grad(set_to_none=True)
+    batch.set("td_error", work.get("td_error").to(batch.device))
     metrics["finite"] = torch.tensor(finite)
-    return TensorDict(metrics, batch_size=[])
+    return metrics

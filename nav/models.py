@@ -40,6 +40,8 @@ from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
+from nav.precision import autocast_hidden, fp32_output
+
 OBS_KEY = "observation"
 ACTION_KEY = "action"
 FINAL_LAYER_INIT = 3e-3  # Lillicrap et al. 2016 / D4PG / the authors' config; make_agent's default
@@ -69,7 +71,8 @@ def mlp(
     in_features: int, out_features: int, hidden: Sequence[int], device=None, final_layer_init: float | None = None
 ) -> MLP:
     """3x256 ReLU MLP of the paper (sizes from config); the last layer is linear, initialised in
-    +-``final_layer_init`` when given (``init_final_layer``)."""
+    +-``final_layer_init`` when given (``init_final_layer``), and computes in fp32 under bf16 autocast
+    (``nav.precision.fp32_output``: Q-values, logits, loc / log-std leave every network in fp32)."""
     net = MLP(
         in_features=in_features,
         out_features=out_features,
@@ -77,6 +80,8 @@ def mlp(
         activation_class=nn.ReLU,
         device=device,
     )
+    fp32_output(last_linear(net))
+    autocast_hidden(net)  # the hidden layers run in bf16 under autocast, also inside torchrl's critic vmap
     return init_final_layer(net, final_layer_init)
 
 
@@ -201,6 +206,8 @@ class CosineQuantileNet(nn.Module):
         self.embed = nn.Linear(n_cos, width, device=device)
         self.head = MLP(in_features=width, out_features=1, num_cells=[width], activation_class=nn.ReLU, device=device)
         init_final_layer(self.head, final_layer_init)
+        fp32_output(last_linear(self.head))  # the quantiles leave the head in fp32 under autocast (nav.precision)
+        autocast_hidden(self)
         i = torch.arange(n_cos, dtype=torch.float32, device=device)
         self.register_buffer("cos_tau", torch.cos(math.pi * i * taus.to(device).view(-1, 1)))  # [N, n_cos]
 

@@ -541,6 +541,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
         "agent": cfg.agent.name, "scenario": str(cfg.scenario.name), "seed": seed, "frames": frames,
         "updates": updates, "wall_time_s": elapsed, "sps": (frames - frames0) / max(elapsed, 1e-9),
         "updates_per_s": (updates - updates0) / max(t_train, 1e-9), "device": str(device),
+        "precision": agent.precision, "compile": agent.compile or "false",  # as resolved (optim.precision: auto)
         "final_eval": {k: final[k] for k in ("success", "collision", "timeout") if k in final},
         **stats.row(),
     }

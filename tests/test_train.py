@@ -26,6 +26,7 @@ TINY = [
     "env.max_steps=40", "eval.every_frames=200", "eval.trials_per_target=1", "eval.final_trials_per_target=1",
     "checkpoint.every_frames=200", "log_every_frames=100",
     "collector.learner_threads=1",  # fixed: the auto thread count follows the machine's load, and sums with it
+    "optim.compile=false",  # compiling costs seconds per process; tests/test_precision.py covers it
 ]
 
 

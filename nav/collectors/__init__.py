@@ -68,6 +68,18 @@ def _worker_env(env_factory, index: int, *args):
                           worker=index) from e
 
 
+def _standard_start_method() -> None:
+    """Make torchrl start its workers with a standard multiprocessing context.
+
+    torchrl takes the process's global start method when one is set (``torchrl._utils._get_default_mp_start_method``).
+    Inside a worker of Hydra's joblib launcher (``hydra/launcher=joblib_local``) that method is joblib's "loky",
+    whose queues and locks cannot be handed to spawned collector workers: every run of such a sweep died with
+    "A non-serializable object was passed to the collector workers". Any other method is left alone.
+    """
+    if multiprocessing.get_start_method(allow_none=True) not in (None, "spawn", "fork", "forkserver"):
+        multiprocessing.set_start_method("spawn", force=True)
+
+
 def make_collector(cfg: DictConfig, policy, total_frames: int, seed: int, env_factory=None) -> MultiSyncCollector:
     """``MultiSyncCollector`` over ``num_workers`` batched envs; batches come back ``[workers, robots, T]``.
 
@@ -87,6 +99,7 @@ def make_collector(cfg: DictConfig, policy, total_frames: int, seed: int, env_fa
         raise ValueError(
             f"collector.frames_per_batch={fpb} must be a multiple of num_workers*envs_per_worker={robots}"
         )
+    _standard_start_method()
     knobs = env_knobs(cfg)
     scenario = str(cfg.scenario.name)
     env_factory = make_train_env if env_factory is None else env_factory

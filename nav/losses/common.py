@@ -41,6 +41,12 @@ class CriticPriorityWeightMixin:
 
     _critic_weighting: bool = False
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # an instance attribute from the start: torch.compile guards on the instance dict, and setting it only at
+        # the first critic_weighting() would recompile the loss at the second update
+        self._critic_weighting = False
+
     @contextlib.contextmanager
     def critic_weighting(self):
         """Within it, torchrl's ``_maybe_get_priority_weight`` returns the normalised critic weights."""

@@ -91,6 +91,15 @@ class DSACLoss(NavSACLoss):
         # DSAC-T's sigma-bar per critic; -1 = not initialised (a std is > 0; the first batch sets it). Not NaN:
         # a checkpoint then holds no NaN unless training diverged (nav.checkpoint.load_policy refuses those)
         self.register_buffer("mean_std", torch.full((self.num_qvalue_nets,), -1.0, device=device))
+        self._huber = quantile_huber_loss
+
+    def compile_kernels(self) -> None:
+        """``optim.compile: kernels``: the quantile Huber loss through ``torch.compile`` (one fused pass forward and
+        one backward over the [C, B, N, N] pairs instead of ~15; same maths). Compiles at its first call."""
+        self._huber = torch.compile(quantile_huber_loss, fullgraph=True, dynamic=False)
+
+    def eager_kernels(self) -> None:
+        self._huber = quantile_huber_loss
 
     # ----- helpers -------------------------------------------------------------------------------------
     def _critic_out(self, td: TensorDictBase, params) -> Tensor:
@@ -152,7 +161,7 @@ class DSACLoss(NavSACLoss):
         weights = self.critic_priority_weight(tensordict)  # w / max(w), or None
         target = self.quantile_target(tensordict)  # [B, N]
         z = self._critic_out(tensordict, self.qvalue_network_params)  # [C, B, N]
-        per_sample = quantile_huber_loss(z, target.unsqueeze(0), self.taus, self.kappa).sum(0)  # [B]
+        per_sample = self._huber(z, target.unsqueeze(0), self.taus, self.kappa).sum(0)  # [B]
         loss = self._reduce_loss(per_sample, tensordict=tensordict, weights=weights)
         return loss, {"td_error": per_sample.detach()}
 
@@ -163,8 +172,9 @@ class DSACLoss(NavSACLoss):
         with torch.no_grad():
             batch_std = std.mean(-1)
             ms = torch.where(self.mean_std < 0, batch_std, (1 - self.tau_b) * self.mean_std + self.tau_b * batch_std)
-            if bool(torch.isfinite(ms).all()):  # one bad batch (skipped by nav.agents.update) must not stick here
-                self.mean_std.copy_(ms)
+            # one bad batch (skipped by nav.agents.update) must not stick here; a where, not an if: no host sync
+            # and no graph break under torch.compile
+            self.mean_std.copy_(torch.where(torch.isfinite(ms).all(), ms, self.mean_std))
             next_td, next_log_prob = self._next_sample(tensordict)
             q_n, std_n = self._gauss(self._critic_out(next_td, self.target_qvalue_network_params))  # [C, B]
             z_n = q_n + std_n * torch.randn_like(std_n)
