@@ -22,6 +22,7 @@ env:                      # the simulated robot (SPEC §1): paper noise on, othe
   beam_dropout: 0.0       # probability a beam returns max range
   action_delay: 0         # control steps between command and actuation
   velocity_scale: 1.0     # the authors scale actions by 0.8 on the real robot
+  goal_clearance: 0.3     # training goals are drawn >= this far (m) from obstacles and walls (SPEC §2); the S1 targets sit 0.35 m from two walls
   after_goal: stay        # next episode after a goal: stay (new goal from where the robot stands, as in the TurtleBot3
                           # DRL envs) | start (back to the start pose). Collisions/time-outs always restart at the start
                           # pose; evaluation trials always start there. stay: S1 eval 0 % -> 100 % (README)

@@ -137,6 +137,15 @@ def check_compatible(ckpt: dict, cfg: DictConfig) -> None:
         )
 
 
+def legacy_sentinel(loss_state: dict) -> None:
+    """Checkpoints written before DSAC-T's "not initialised" sentinel became -1 (``nav.losses.dsac``) hold an
+    all-NaN ``mean_std``; the quantile variant never sets it. Read that as the sentinel it was, in place, so those
+    policies load (``nonfinite_tensors`` would refuse them); a partly-NaN ``mean_std`` stays refused."""
+    ms = loss_state.get("mean_std")
+    if isinstance(ms, torch.Tensor) and ms.is_floating_point() and bool(torch.isnan(ms).all()):
+        loss_state["mean_std"] = torch.full_like(ms, -1.0)
+
+
 def nonfinite_tensors(state, prefix: str = "") -> list[str]:
     """Names of the floating-point tensors in a (nested) state dict that hold NaN or inf."""
     bad = []
@@ -177,6 +186,7 @@ def load_policy(path: str | Path, device: str = "cpu"):
     from nav.agents import make_agent  # local: keeps checkpoint I/O importable without the agent stack
 
     ckpt = load_checkpoint(path)
+    legacy_sentinel(ckpt["state"]["loss"])
     bad = nonfinite_tensors(ckpt["state"]["loss"])
     if bad:
         raise CheckpointError(

@@ -82,6 +82,7 @@ NUMERIC_KEYS: tuple[tuple[str, type, float, bool], ...] = (
     ("agent.tau", float, 0, False),
     ("env.max_steps", int, 1, True),
     ("env.goal_radius", float, 0, False),
+    ("env.goal_clearance", float, 0, True),
     ("env.collision_range", float, 0, True),
     ("env.w_max", float, 0, False),
     ("env.range_noise_std", float, 0, True),

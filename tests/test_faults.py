@@ -74,7 +74,7 @@ def test_skip_bad_batches_up_to_n(tmp_path):
     assert out.stderr.count("skipped a non-finite update") == 3
 
 
-def _fake_checkpoint(tmp_path, cfg, poison=False):
+def _fake_checkpoint(tmp_path, cfg, poison=False, mean_std=None):
     from torchrl.data import Bounded
 
     from nav.agents import make_agent
@@ -84,6 +84,8 @@ def _fake_checkpoint(tmp_path, cfg, poison=False):
     state = agent.loss_module.state_dict()
     if poison:
         next(v for v in state.values() if v.is_floating_point()).fill_(float("nan"))
+    if mean_std is not None:
+        state["mean_std"] = torch.tensor(mean_std)
     path = tmp_path / "checkpoints" / "final.pt"
     atomic_save({"format": FORMAT, "agent": cfg.agent.name, "algo": cfg.agent.algo, "scenario": "s1",
                  "cfg": OmegaConf.to_container(cfg, resolve=True), "frames": 1, "updates": 1,
@@ -96,6 +98,16 @@ def test_evaluation_refuses_nonfinite_weights(tmp_path):
     load_policy(_fake_checkpoint(tmp_path, cfg))
     with pytest.raises(CheckpointError, match="non-finite weights"):
         load_policy(_fake_checkpoint(tmp_path, cfg, poison=True))
+
+
+def test_pdsrl_checkpoint_with_the_old_nan_sentinel_loads(tmp_path):
+    """Checkpoints from before the -1 sentinel hold an all-NaN DSAC-T ``mean_std`` (the S1 seed-0 sweep runs): they
+    are healthy and load; a partly-NaN one is still refused."""
+    nan = float("nan")
+    cfg = make_cfg("agent=pdsrl")
+    load_policy(_fake_checkpoint(tmp_path, cfg, mean_std=[nan, nan]))
+    with pytest.raises(CheckpointError, match="mean_std"):
+        load_policy(_fake_checkpoint(tmp_path, cfg, mean_std=[nan, 1.0]))
 
 
 # ----------------------------------------------------------------------------------------------- checkpoints

@@ -202,3 +202,19 @@ def test_target_or_start_in_obstacle(tmp_path):
     (tmp_path / "arena.yaml").unlink()
     with pytest.raises(ValueError, match=r"arena\.yaml"):
         load_scenario(xml)
+
+
+def test_goal_clearance_knob_moves_the_rejection_band():
+    """``env.goal_clearance`` (default SPEC's 0.3 m): with 0.1 m, S1 goals reach the band 0.1-0.3 m from the walls
+    that the default rejects (the S1 evaluation targets sit 0.35 m from two walls); a negative value is refused."""
+    s = NavSim("s1", 1, seed=0).scenario
+    start = np.zeros((20000, 2))
+    near = {}
+    for c in (0.3, 0.1):
+        goals = NavSim("s1", 1, seed=0, goal_clearance=c).sample_goals(start)
+        d = distance_to_obstacles(s.obstacles, goals)
+        assert d.min() >= c
+        near[c] = (d < 0.3).mean()
+    assert near[0.3] == 0 and near[0.1] > 0.05
+    with pytest.raises(ValueError, match="goal_clearance"):
+        NavSim("s1", 1, goal_clearance=-0.1)

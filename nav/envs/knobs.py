@@ -14,7 +14,7 @@ from typing import Any
 
 #: the ``make_env`` keywords that define the task a policy sees (``nthread`` is a speed knob, not part of it)
 KNOBS = ("max_steps", "goal_radius", "collision_range", "v_range", "w_range", "range_noise_std", "beam_dropout",
-         "action_delay", "velocity_scale", "after_goal")
+         "action_delay", "velocity_scale", "after_goal", "goal_clearance")
 
 
 def env_knobs(cfg) -> dict:
@@ -32,6 +32,7 @@ def env_knobs(cfg) -> dict:
         action_delay=int(e["action_delay"]),
         velocity_scale=float(e["velocity_scale"]),
         after_goal=str(e.get("after_goal", "start")),
+        goal_clearance=float(e.get("goal_clearance", 0.3)),  # configs older than the knob: SPEC §2's 0.3 m
     )
 
 

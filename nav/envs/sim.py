@@ -217,6 +217,7 @@ class NavSim:
         action_delay: int = 0,
         velocity_scale: float = 1.0,
         after_goal: str = "start",
+        goal_clearance: float = GOAL_CLEARANCE,
         nthread: int = 1,
     ):
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
@@ -228,6 +229,9 @@ class NavSim:
         self.w_range = tuple(float(v) for v in w_range)
         self.goal_radius = float(goal_radius)
         self.collision_range = float(collision_range)
+        if not goal_clearance >= 0:
+            raise ValueError(f"goal_clearance must be >= 0 (m), got {goal_clearance}")
+        self.goal_clearance = float(goal_clearance)  # training goals keep this far from obstacles and walls
         if range_noise_std < 0 or not 0 <= beam_dropout <= 1 or action_delay < 0 or int(action_delay) != action_delay:
             raise ValueError(f"bad realism knobs: range_noise_std={range_noise_std}, beam_dropout={beam_dropout}, "
                              f"action_delay={action_delay}")
@@ -287,7 +291,7 @@ class NavSim:
         while len(self._goal_pool) < k:
             cand = self.goal_rng.uniform((xmin, ymin), (xmax, ymax), size=(1024, 2))
             self._goal_pool = np.concatenate(
-                [self._goal_pool, cand[self.scenario.distance_to_obstacles(cand) >= GOAL_CLEARANCE]])
+                [self._goal_pool, cand[self.scenario.distance_to_obstacles(cand) >= self.goal_clearance]])
             tries += 1
             if tries > 200:
                 raise RuntimeError(f"could not sample free training goals in scenario {self.scenario.name!r}: "
@@ -296,7 +300,8 @@ class NavSim:
         return out
 
     def sample_goals(self, start_xy: np.ndarray) -> np.ndarray:
-        """Uniform training goals in the goal region, rejecting points within 0.3 m of an obstacle or wall and
+        """Uniform training goals in the goal region, rejecting points within ``goal_clearance`` (0.3 m, SPEC §2) of
+        an obstacle or wall and
         within ``goal_radius`` of the start (SPEC §2); vectorised rejection sampling, one start per row."""
         start_xy = np.asarray(start_xy, dtype=np.float64).reshape(-1, 2)
         out = np.empty((len(start_xy), 2))

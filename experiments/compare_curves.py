@@ -1,0 +1,79 @@
+"""Learning curves of runs side by side (e.g. bf16 vs fp32 of the same agent and seed): one PNG and a markdown table.
+
+Usage: python experiments/compare_curves.py LABEL=RUN_DIR [LABEL=RUN_DIR ...] --out curves.png [--md table.md]
+
+Panels over frames: training success (moving average of the last 100 episodes), episode return (moving
+average), periodic evaluation success (4 targets x 5 trials), critic loss. The table gives, per run, the final
+evaluation, the first frame with periodic evaluation >= 95 %, wall time, updates/s, and the resolved precision.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+PANELS = (("episode_success_ma", "training success (last 100 episodes)"), ("episode_reward_ma", "episode return (MA)"),
+          ("eval_success", "periodic evaluation success %"), ("loss_value", "critic loss"))
+
+
+def read(run: Path) -> tuple[list[dict], dict]:
+    with open(run / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").exists() else {}
+    return rows, summary
+
+
+def num(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", help="LABEL=RUN_DIR")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--md", default=None)
+    args = ap.parse_args()
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(5 * len(PANELS), 3.6))
+    lines = ["| run | final eval success / collision / timeout % | first periodic eval >= 95 % at frames | wall s | "
+             "updates/s | precision |", "|---|---|---|---|---|---|"]
+    for spec in args.runs:
+        label, run = spec.split("=", 1)
+        rows, summary = read(Path(run))
+        frames = [num(r["frames"]) for r in rows]
+        for ax, (key, title) in zip(axes, PANELS, strict=True):
+            pts = [(f, num(r.get(key))) for f, r in zip(frames, rows, strict=True) if num(r.get(key)) is not None]
+            if key == "eval_success":  # one point per evaluation, not per log row
+                pts = sorted({(num(r["eval_frames"]), num(r["eval_success"])) for r in rows
+                              if num(r.get("eval_frames")) is not None and num(r.get("eval_success")) is not None})
+            if pts:
+                ax.plot(*zip(*pts, strict=True), label=label, marker="o" if key == "eval_success" else None, ms=3)
+            ax.set_title(title, fontsize=9)
+            ax.set_xlabel("frames")
+        first95 = next((num(r["eval_frames"]) for r in rows if (num(r.get("eval_success")) or 0) >= 95), None)
+        fe = summary.get("final_eval", {})
+        lines.append(
+            f"| {label} | {fe.get('success', '-')} / {fe.get('collision', '-')} / {fe.get('timeout', '-')} | "
+            f"{int(first95) if first95 else 'never'} | {summary.get('wall_time_s', 0):.0f} | "
+            f"{summary.get('updates_per_s', 0):.1f} | {summary.get('precision', 'fp32 (before optim.precision)')} |")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=110)
+    table = "\n".join(lines)
+    if args.md:
+        Path(args.md).write_text(table + "\n")
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
