@@ -30,6 +30,21 @@ def read(run: Path) -> tuple[list[dict], dict]:
     return rows, summary
 
 
+def precision_of(run: Path, summary: dict) -> str:
+    """summary.json's resolved precision; for runs written before it, the config's optim.precision."""
+    if "precision" in summary:
+        return f"{summary['precision']} / compile {summary.get('compile', '-')}"
+    for cfg in (run / ".hydra" / "config.yaml", run / "config.yaml"):
+        if cfg.exists():
+            import yaml
+
+            optim = (yaml.safe_load(cfg.read_text()) or {}).get("optim", {})
+            if "precision" in optim:
+                return f"config: {optim['precision']} / compile {optim.get('compile', '-')} (auto = bf16 / kernels here)"
+            return "fp32 (before optim.precision)"
+    return "?"
+
+
 def num(v):
     try:
         return float(v)
@@ -64,7 +79,7 @@ def main():
         lines.append(
             f"| {label} | {fe.get('success', '-')} / {fe.get('collision', '-')} / {fe.get('timeout', '-')} | "
             f"{int(first95) if first95 else 'never'} | {summary.get('wall_time_s', 0):.0f} | "
-            f"{summary.get('updates_per_s', 0):.1f} | {summary.get('precision', 'fp32 (before optim.precision)')} |")
+            f"{summary.get('updates_per_s', 0):.1f} | {precision_of(Path(run), summary)} |")
     axes[0].legend(fontsize=8)
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -15,7 +15,13 @@ import pytest
 import torch
 from agent_cfg import load_cfg  # tests/agent_cfg.py
 from tensordict import TensorDict
-from test_agents_learn import OBS_DIM, SPEC, bandit_batch, critic_output  # tests/test_agents_learn.py
+from test_agents_learn import (  # tests/test_agents_learn.py; one_thread: its autouse 1-thread fixture, here too
+    OBS_DIM,
+    SPEC,
+    bandit_batch,
+    critic_output,
+    one_thread,  # noqa: F401
+)
 from torchrl.objectives import SoftUpdate
 
 import nav.losses.d4pg as d4pg
@@ -27,14 +33,6 @@ ALGOS = ("ddpg", "sac", "pddrl", "pdsrl")
 # |loss_bf16 - loss_fp32| <= LOSS_RTOL * |loss_fp32| + LOSS_ATOL for one forward from the same state: the hidden
 # layers' bf16 inputs and weights carry ~2^-9 relative error each (3 layers), outputs and losses are fp32
 LOSS_RTOL, LOSS_ATOL = 0.03, 0.05
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def batch(B=64, obs_dim=26, seed=0):
