@@ -25,10 +25,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from nav.checkpoint import load_policy  # noqa: E402
 from nav.envs.knobs import train_env_knobs  # noqa: E402
 from nav.protocol import evaluate_policy  # noqa: E402
-from nav.scenarios import load_scenario  # noqa: E402
+from nav.scenarios import GOAL_CLEARANCE, load_scenario  # noqa: E402
 
 
-def draw_targets(sc, n: int, rng: np.random.Generator, clearance: float = 0.3) -> np.ndarray:
+def draw_targets(sc, n: int, rng: np.random.Generator, clearance: float = GOAL_CLEARANCE) -> np.ndarray:
     x0, x1, y0, y1 = sc.goal_region
     out = []
     while len(out) < n:

@@ -103,6 +103,8 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT or "state" not in ckpt:
         raise CheckpointError(f"checkpoint {p} is not a nav checkpoint (format {FORMAT})")
     ckpt["path"] = str(p)
+    if isinstance(ckpt["state"], dict) and isinstance(ckpt["state"].get("loss"), dict):
+        legacy_sentinel(ckpt["state"]["loss"])  # for evaluation and resume alike
     return ckpt
 
 
@@ -140,7 +142,8 @@ def check_compatible(ckpt: dict, cfg: DictConfig) -> None:
 def legacy_sentinel(loss_state: dict) -> None:
     """Checkpoints written before DSAC-T's "not initialised" sentinel became -1 (``nav.losses.dsac``) hold an
     all-NaN ``mean_std``; the quantile variant never sets it. Read that as the sentinel it was, in place, so those
-    policies load (``nonfinite_tensors`` would refuse them); a partly-NaN ``mean_std`` stays refused."""
+    policies load (``nonfinite_tensors`` would refuse them) and a resumed DSAC-T run initialises it; a partly-NaN
+    ``mean_std`` stays refused. Applied by ``load_checkpoint``."""
     ms = loss_state.get("mean_std")
     if isinstance(ms, torch.Tensor) and ms.is_floating_point() and bool(torch.isnan(ms).all()):
         loss_state["mean_std"] = torch.full_like(ms, -1.0)
@@ -185,8 +188,7 @@ def load_policy(path: str | Path, device: str = "cpu"):
 
     from nav.agents import make_agent  # local: keeps checkpoint I/O importable without the agent stack
 
-    ckpt = load_checkpoint(path)
-    legacy_sentinel(ckpt["state"]["loss"])
+    ckpt = load_checkpoint(path)  # (old NaN sentinels already read as -1: legacy_sentinel)
     bad = nonfinite_tensors(ckpt["state"]["loss"])
     if bad:
         raise CheckpointError(

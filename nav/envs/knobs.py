@@ -12,6 +12,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from nav.scenarios import GOAL_CLEARANCE
+
 #: the ``make_env`` keywords that define the task a policy sees (``nthread`` is a speed knob, not part of it)
 KNOBS = ("max_steps", "goal_radius", "collision_range", "v_range", "w_range", "range_noise_std", "beam_dropout",
          "action_delay", "velocity_scale", "after_goal", "goal_clearance")
@@ -32,7 +34,7 @@ def env_knobs(cfg) -> dict:
         action_delay=int(e["action_delay"]),
         velocity_scale=float(e["velocity_scale"]),
         after_goal=str(e.get("after_goal", "start")),
-        goal_clearance=float(e.get("goal_clearance", 0.3)),  # configs older than the knob: SPEC §2's 0.3 m
+        goal_clearance=float(e.get("goal_clearance", GOAL_CLEARANCE)),  # configs older than the knob: SPEC §2's
     )
 
 
