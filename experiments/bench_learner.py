@@ -2,12 +2,13 @@
 plain-torch SAC update run under the same setting.
 
 Usage: python experiments/bench_learner.py [--quick] [--batch 256] [--devices cpu1,cpu2,cuda]
-                                           [--settings fp32_eager,bf16_eager,bf16_kernels,bf16_update]
+                                           [--settings fp32_eager,bf16_eager,bf16_kernels,bf16_kernels_fused,bf16_update]
                                            [--compile-probe]
 
-Settings (``optim.precision`` / ``optim.compile``, nav.agents): fp32_eager (the old default), bf16_eager,
-bf16_kernels (the default on a CPU with AMX / AVX512-BF16: ``compile: auto`` = kernels), bf16_update (the whole
-update compiled, two fullgraph graphs). For each device (CPU with 1 and 2 intra-op threads; CUDA when present)
+Settings (``optim.precision`` / ``optim.compile`` / ``optim.fused``, nav.agents): fp32_eager (the old default,
+foreach Adam), bf16_eager, bf16_kernels (the previous default), bf16_kernels_fused (the default on a CPU with AMX /
+AVX512-BF16: ``compile: auto`` = kernels, ``fused: auto`` = fused Adam), bf16_update (the whole update compiled,
+two fullgraph graphs; foreach Adam, as fused Adam does not trace). For each device (CPU with 1 and 2 intra-op threads; CUDA when present)
 it times ``nav.agents.update`` for ddpg, sac, pddrl, pdsrl (paper-size nets, 3 x 256, synthetic n-step batches)
 and ``PlainSAC.update``, a self-contained SAC update in plain torch below (same networks, twin critics, auto
 alpha, l2 critic loss, soft target update with fused ``torch._foreach_lerp_``; CleanRL-style), autocast and
@@ -88,7 +89,7 @@ def mlp(i, o, h=(256, 256, 256)):
 class PlainSAC:
     """Reference SAC update in plain torch (Haarnoja et al. 2018 v2, CleanRL-style), same maths as ours."""
 
-    def __init__(self, device, gamma=0.99, tau=1e-3, lr=5e-4, target_entropy=-2.0, precision="fp32"):
+    def __init__(self, device, gamma=0.99, tau=1e-3, lr=5e-4, target_entropy=-2.0, precision="fp32", fused=False):
         self.actor = mlp(OBS, 2 * ACT).to(device)
         self.q1, self.q2 = mlp(OBS + ACT, 1).to(device), mlp(OBS + ACT, 1).to(device)
         for net in (self.actor, self.q1, self.q2):  # output layers in fp32 under autocast, as ours (nav.precision)
@@ -98,9 +99,10 @@ class PlainSAC:
         for p in [*self.q1_t.parameters(), *self.q2_t.parameters()]:
             p.requires_grad_(False)
         self.log_alpha = torch.zeros((), device=device, requires_grad=True)
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=lr)
-        self.opt_q = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=lr)
-        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=lr)
+        kw = {"fused": True} if fused else {"foreach": True}
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=lr, **kw)
+        self.opt_q = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=lr, **kw)
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=lr, **kw)
         self.gamma, self.tau, self.target_entropy = gamma, tau, target_entropy
         self.src = [*self.q1.parameters(), *self.q2.parameters()]
         self.tgt = [*self.q1_t.parameters(), *self.q2_t.parameters()]
@@ -181,11 +183,12 @@ def best_rate(fns: dict, n: int, repeats: int, device) -> tuple[dict, list[dict]
 
 
 ALGOS = ("ddpg", "sac", "pddrl", "pdsrl")
-SETTINGS = {  # name: (optim.precision, optim.compile)
-    "fp32_eager": ("fp32", False),
-    "bf16_eager": ("bf16", False),
-    "bf16_kernels": ("bf16", "kernels"),
-    "bf16_update": ("bf16", "update"),
+SETTINGS = {  # name: (optim.precision, optim.compile, optim.fused)
+    "fp32_eager": ("fp32", False, False),  # the old default: the baseline of every speed-up
+    "bf16_eager": ("bf16", False, False),
+    "bf16_kernels": ("bf16", "kernels", False),  # the default of the previous commit
+    "bf16_kernels_fused": ("bf16", "kernels", True),  # the default here (precision / compile / fused: auto)
+    "bf16_update": ("bf16", "update", False),  # fused Adam does not trace (nav.agents.resolve_fused)
 }
 
 
@@ -194,14 +197,14 @@ def build(device: torch.device, B: int, settings: list[str]) -> dict:
     spec = Bounded(-torch.ones(ACT), torch.ones(ACT), (ACT,))
     fns = {}
     for name in settings:
-        precision, comp = SETTINGS[name]
+        precision, comp, fused = SETTINGS[name]
         for algo in ALGOS:
             cfg = load_cfg(algo)
-            cfg.optim.precision, cfg.optim.compile = precision, comp
+            cfg.optim.precision, cfg.optim.compile, cfg.optim.fused = precision, comp, fused
             agent = make_agent(cfg, spec, device=device)
             td = batch(B, device)
             fns[f"{name}/{algo}"] = lambda agent=agent, td=td: update(agent, td)
-        plain = PlainSAC(device, precision=precision)
+        plain = PlainSAC(device, precision=precision, fused=fused)
         step = torch.compile(plain.update, dynamic=False) if comp == "update" else plain.update
         td_plain = batch(B, device)
         fns[f"{name}/sac_plain"] = lambda step=step, td=td_plain: step(td)

@@ -27,6 +27,8 @@ Speed (``optim.precision``, ``optim.compile``; measured in ``experiments/bench_l
   check, which decides whether the step is applied. The replay sampling stays outside (torchrl's C++ sum tree).
   On this CPU (torch 2.14.1, inductor C++ backend) it is *slower* than eager: inductor's kernels that store
   1-byte masks (ReLU's backward mask) run ~20x slower than eager's (bench_learner's ``--compile-probe``).
+- ``fused: auto`` uses torch's fused Adam (one kernel per parameter tensor for the whole step; CPU and CUDA):
+  +7-15 % updates/s on this CPU, the same maths as the multi-tensor (``foreach``) Adam it replaces.
 - ``compile: auto`` = ``kernels`` where inductor can build kernels (a C++ compiler on PATH, or CUDA), else
   ``false``; if compiling fails it warns and runs eager. Compilation happens at the first update.
 """
@@ -80,6 +82,7 @@ class Agent:
     precision: str = "fp32"  # resolved optim.precision: bf16 | fp32 (nav.precision)
     compile: str | None = None  # resolved optim.compile: None (eager) | "kernels" | "update"
     compile_fallback: bool = False  # optim.compile=auto: a compilation failure warns and runs eager
+    fused: bool = False  # resolved optim.fused: fused Adam kernels (else foreach)
     # the two halves of update(): eager functions, or their torch.compile'd versions after the first update
     forward_fn: Callable | None = None
     step_fn: Callable | None = None
@@ -209,6 +212,9 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
         "critic": float(_get(o, "lr_critic", lr)),
         "alpha": float(_get(o, "lr_alpha", lr)),
     }
+    compile_mode, compile_fallback = resolve_compile(o.get("compile", False), device)
+    fused = resolve_fused(o.get("fused", False), device, compile_mode)
+    adam_kernels = {"fused": True, "foreach": None} if fused else {"fused": None, "foreach": bool(_get(o, "foreach", True))}
     optimizers = {}
     for name, params in groups.items():
         plist = list(params.values(True, True)) if isinstance(params, TensorDictBase) else list(params)
@@ -218,9 +224,10 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
             lr=lrs[name],
             eps=float(_get(o, "eps", 1e-8)),
             weight_decay=float(_get(o, "weight_decay", 0.0)) if name != "alpha" else 0.0,
-            # multi-tensor Adam: same maths, one C++ call per op instead of a Python loop over the ~20 parameter
-            # tensors (torch picks it by default only on CUDA); +5-10 % updates/s on CPU (bench_learner)
-            foreach=bool(_get(o, "foreach", True)),
+            # fused Adam (optim.fused): the whole step is one C++ kernel per tensor, CPU and CUDA; +7-15 %
+            # updates/s here (bench_learner). Else multi-tensor Adam (optim.foreach): one C++ call per op instead
+            # of a Python loop over the ~20 parameter tensors (torch's default only on CUDA). Same maths.
+            **adam_kernels,
         )
     grad_clip = o.get("grad_clip", None)
     agent = Agent(
@@ -238,13 +245,29 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
         exploration_module=exploration,
         params=[p for opt in optimizers.values() for g in opt.param_groups for p in g["params"]],
         precision=resolve_precision(_get(o, "precision", "fp32"), device),
+        fused=fused,
     )
-    agent.compile, agent.compile_fallback = resolve_compile(o.get("compile", False), device)
+    agent.compile, agent.compile_fallback = compile_mode, compile_fallback
     _eager(agent)
     return agent
 
 
 COMPILE_MODES = ("kernels", "update")
+
+
+def resolve_fused(value, device, compile_mode: str | None = None) -> bool:
+    """``optim.fused`` -> bool. auto = fused Adam where torch has the kernel (CPU and CUDA fp32 parameters, which
+    ours always are: bf16 is autocast only), except under ``compile: update``: torch marks ``_fused_adam``
+    ``compiler.disable`` ("don't trace into fused optimizer"), which would break the fullgraph step graph, so
+    there the multi-tensor Adam is traced instead (and ``fused: true`` is refused)."""
+    if value not in ("auto", None, True, False):
+        raise ValueError(f"optim.fused={value!r} is not one of true, false, auto")
+    if value is True and compile_mode == "update":
+        raise ValueError("optim.fused=true cannot be compiled into optim.compile=update (torch does not trace the "
+                         "fused Adam kernel): use optim.fused=auto or false with it")
+    if value == "auto":
+        return torch.device(device).type in ("cpu", "cuda") and compile_mode != "update"
+    return bool(value)
 
 
 def resolve_compile(value, device: torch.device) -> tuple[str | None, bool]:
@@ -262,6 +285,17 @@ def resolve_compile(value, device: torch.device) -> tuple[str | None, bool]:
     if value in COMPILE_MODES:
         return str(value), False
     raise ValueError(f"optim.compile={value!r} is not one of false, kernels, update, true (= update), auto")
+
+
+def load_optimizer_state(agent: Agent, states: dict) -> None:
+    """Load each optimiser's saved state, keeping this run's Adam kernels: torch's ``load_state_dict`` would also
+    restore the saved run's ``fused`` / ``foreach`` flags (a fused checkpoint resumed under ``compile: update``
+    would then break its graph)."""
+    for name, opt in agent.optimizers.items():
+        flags = {k: opt.param_groups[0][k] for k in ("fused", "foreach")}
+        opt.load_state_dict(states[name])
+        for g in opt.param_groups:
+            g.update(flags)
 
 
 def _forward(agent: Agent, work: TensorDictBase) -> tuple[torch.Tensor, TensorDict]:

@@ -323,7 +323,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
 
 def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, total: int) -> dict:
     """The run itself (``train`` has validated the settings and holds the run's lock)."""
-    from nav.agents import make_agent, update
+    from nav.agents import load_optimizer_state, make_agent, update
     from nav.collectors import (
         EvalAgent,
         WorkerError,
@@ -346,8 +346,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
     if ckpt is not None:
         try:
             agent.loss_module.load_state_dict(ckpt["state"]["loss"])
-            for name, opt in agent.optimizers.items():
-                opt.load_state_dict(ckpt["state"]["optim"][name])
+            load_optimizer_state(agent, ckpt["state"]["optim"])
         except (RuntimeError, KeyError, ValueError) as e:
             raise CheckpointError(f"checkpoint {ckpt['path']} does not fit agent {cfg.agent.name} as configured "
                                   f"now: {e}") from e
@@ -542,7 +541,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
         "agent": cfg.agent.name, "scenario": str(cfg.scenario.name), "seed": seed, "frames": frames,
         "updates": updates, "wall_time_s": elapsed, "sps": (frames - frames0) / max(elapsed, 1e-9),
         "updates_per_s": (updates - updates0) / max(t_train, 1e-9), "device": str(device),
-        "precision": agent.precision, "compile": agent.compile or "false",  # as resolved (optim.precision: auto)
+        "precision": agent.precision, "compile": agent.compile or "false", "fused": agent.fused,  # as resolved (auto)
         "final_eval": {k: final[k] for k in ("success", "collision", "timeout") if k in final},
         **stats.row(),
     }

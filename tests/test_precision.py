@@ -25,7 +25,7 @@ from test_agents_learn import (  # tests/test_agents_learn.py; one_thread: its a
 from torchrl.objectives import SoftUpdate
 
 import nav.losses.d4pg as d4pg
-from nav.agents import _forward, make_agent, resolve_compile, update
+from nav.agents import _forward, load_optimizer_state, make_agent, resolve_compile, resolve_fused, update
 from nav.precision import AutocastLinear, Fp32OutputLinear, autocast, resolve_precision
 from nav.target import FusedSoftUpdate
 
@@ -210,6 +210,37 @@ def test_fused_soft_update_equals_torchrl_and_survives_a_load():
     after = loss.target_qvalue_network_params.values(True, True)
     moved = [(a - b).abs().sum() for a, b in zip(after, before.values(True, True), strict=True)]
     assert all(m > 0 for m in moved)
+
+
+@pytest.mark.parametrize("algo", ["sac", "pddrl"])
+def test_fused_adam_equals_foreach_adam_and_shares_its_checkpoints(algo):
+    """``optim.fused`` changes the kernels, not the maths: the same updates from the same state give the same
+    weights and Adam moments as the multi-tensor Adam (alpha's one-scalar optimiser included)."""
+    ref, other = (make_agent(load_cfg(algo, hidden=[64, 64], **{"optim.fused": f}), SPEC) for f in (False, True))
+    other.loss_module.load_state_dict(ref.loss_module.state_dict())
+    assert (ref.fused, other.fused) == (False, True)
+    assert all(o.param_groups[0]["fused"] for o in other.optimizers.values())
+    for i in range(4):
+        td = batch(seed=i)
+        torch.manual_seed(i)
+        update(ref, td.clone())
+        torch.manual_seed(i)
+        update(other, td.clone())
+    for a, b in zip(ref.params, other.params, strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-6)
+    for name, opt in ref.optimizers.items():
+        sa, sb = opt.state_dict()["state"], other.optimizers[name].state_dict()["state"]
+        for k in sa:
+            torch.testing.assert_close(sb[k]["exp_avg_sq"], sa[k]["exp_avg_sq"], rtol=1e-5, atol=1e-9)
+    # a foreach run's checkpoint resumed with fused kernels: the moments load, this run's kernels stay
+    load_optimizer_state(other, {k: o.state_dict() for k, o in ref.optimizers.items()})
+    assert all(o.param_groups[0]["fused"] and not o.param_groups[0]["foreach"] for o in other.optimizers.values())
+    with pytest.raises(ValueError, match="'yes'"):
+        resolve_fused("yes", torch.device("cpu"))
+    with pytest.raises(ValueError, match="optim.compile=update"):
+        resolve_fused(True, torch.device("cpu"), "update")
+    assert resolve_fused("auto", torch.device("cpu")) is True
+    assert resolve_fused("auto", torch.device("cpu"), "update") is False  # traced foreach Adam instead
 
 
 def test_bad_precision_or_compile_is_named():
