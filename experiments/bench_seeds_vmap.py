@@ -2,6 +2,7 @@
 same update for one seed, at batch 256, on this machine.
 
 Usage: python experiments/bench_seeds_vmap.py [--seeds 1,2,3,4] [--threads 1] [--precision fp32,bf16]
+                                              [--losses ddpg,sac,pddrl,pdsrl]
 
 Each seed has its own actor, twin critics, target critics, log-alpha and batch; their parameters are stacked
 (``torch.func.stack_module_state``) and the per-seed SAC loss (the same maths as ``bench_learner.PlainSAC``) runs
@@ -10,6 +11,9 @@ K independent Adams) and one fused soft update. Timed: updates/s of the K-seed u
 K = 1, and K sequential single-seed updates. Also checked: seed 0's losses in a K-seed update equal a 1-seed
 update of seed 0 on the same batch (the equivalence issue 12 asks of the real implementation). This is a study
 of the cost, not the implementation: ``nav.train`` does not use it. The last line is one JSON object.
+
+``--losses``: the same with nav's own torchrl loss modules (``KSeedLoss``), timed against ``nav.agents.update`` of
+one seed (the path a run takes today).
 """
 
 from __future__ import annotations
@@ -124,13 +128,103 @@ def rate(fn, n=30, rounds=5) -> float:
     return best
 
 
+# ------------------------------------------------------------------ nav's own torchrl losses, vmapped over seeds
+class KSeedLoss:
+    """K seeds of one nav agent (``nav.agents.make_agent``, the configured precision / compile / fused Adam): their
+    loss modules' parameters and buffers stacked into one [K] TensorDict of leaves, the loss module called on each
+    seed's slice under ``torch.vmap(randomness="different")`` (``TensorDict.to_module``), one fused Adam over the
+    stacked leaves (elementwise: K independent Adams) and one soft update. What a ``num_seeds=K`` learner would run.
+
+    Two things torchrl needs for this, both found here: the loss's cached detached parameters
+    (``LossModule._cache``, e.g. DDPG's ``_cached_detached_value_params``) are built outside the vmap and escape
+    it, so the cache is erased around each call; and ``torch.distributions.Normal.rsample`` draws with an in-place
+    ``normal_`` on an unbatched tensor, which ``randomness="different"`` refuses, so SAC/PDSRL need
+    ``_standard_normal`` replaced by an out-of-place ``torch.randn`` (same distribution) while the bench runs.
+    """
+
+    def __init__(self, algo: str, k: int, precision: str):
+        from omegaconf import OmegaConf
+        from tensordict import TensorDict
+        from torchrl.data import Bounded
+
+        from nav.agents import make_agent
+
+        root = Path(__file__).resolve().parents[1]
+        agents = []
+        for i in range(k):
+            torch.manual_seed(i)
+            cfg = OmegaConf.create({"agent": OmegaConf.load(root / f"configs/agent/{algo}.yaml"),
+                                    "optim": OmegaConf.load(root / "configs/optim/default.yaml")})
+            cfg.optim.precision = precision
+            agents.append(make_agent(cfg, Bounded(-torch.ones(ACT), torch.ones(ACT), (ACT,))))
+        self.agent = agents[0]
+        self.base = agents[0].loss_module
+        stacked = torch.stack([TensorDict.from_module(a.loss_module).data for a in agents], 0)
+        grads = {key for key, v in TensorDict.from_module(self.base).items(True, True) if v.requires_grad}
+        self.params = stacked.apply(lambda key, x: nn.Parameter(x.clone(), requires_grad=key in grads),
+                                    named=True, nested_keys=True)
+        trainable = [p for p in self.params.values(True, True) if p.requires_grad]
+        self.opt = torch.optim.Adam(trainable, lr=5e-4, fused=True)
+        self.vf = torch.vmap(self._one, (0, 0), randomness="different")
+
+    def _one(self, params, td):
+        from nav.precision import autocast
+
+        self.base._erase_cache()
+        with params.to_module(self.base), autocast(self.agent.device, self.agent.precision):
+            out = self.base(td)
+        self.base._erase_cache()
+        return torch.stack([v for key, v in out.items() if key.startswith("loss_")])
+
+    def update(self, tds) -> torch.Tensor:
+        self.opt.zero_grad(set_to_none=True)
+        losses = self.vf(self.params, tds.clone())  # [K, n_losses]
+        losses.sum().backward()
+        self.opt.step()
+        return losses.detach()
+
+
+def bench_losses(algos, ks, precision: str) -> dict:
+    """updates/s of the K-seed vmapped nav loss vs ``nav.agents.update`` (one seed, the ordinary path)."""
+    import torch.distributions.normal as normal
+
+    from nav.agents import update
+
+    normal._standard_normal = lambda shape, dtype, device: torch.randn(shape, dtype=dtype, device=device)
+    tds = torch.stack([batch(256, "cpu") for _ in range(max(ks))], 0)
+    for i in range(max(ks)):  # different data per seed
+        tds[i]["observation"] = torch.randn(tds[i]["observation"].shape, generator=torch.Generator().manual_seed(i))
+    out = {}
+    for algo in algos:
+        res = {}
+        single = KSeedLoss(algo, 1, precision).agent
+        td1 = tds[0].clone()
+        res["nav_update_k1"] = round(rate(lambda single=single, td1=td1: update(single, td1.clone())), 2)
+        for k in ks:
+            learner = KSeedLoss(algo, k, precision)
+            res[f"vmap_k{k}"] = round(rate(lambda learner=learner, k=k: learner.update(tds[:k])), 2)
+        res["cost_vs_nav_update"] = {f"k{k}": round(res["nav_update_k1"] / res[f"vmap_k{k}"], 3) for k in ks}
+        out[algo] = res
+        print(algo, precision, json.dumps(res), flush=True)
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1,2,3,4")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--precision", default="fp32,bf16")
+    ap.add_argument("--losses", default="", help="comma list of nav algorithms (ddpg,sac,pddrl,pdsrl): vmap nav's own "
+                    "torchrl losses over the seeds instead of the plain-torch SAC")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.losses:
+        ks = [int(k) for k in args.seeds.split(",")]
+        out = {"threads": args.threads}
+        for prec in args.precision.split(","):
+            out[prec] = bench_losses(args.losses.split(","), ks, prec)
+        print(json.dumps(out))
+        return
     ks = [int(k) for k in args.seeds.split(",")]
     tds = [batch(256, "cpu") for _ in range(max(ks))]
     for i, td in enumerate(tds):  # different data per seed
