@@ -89,7 +89,8 @@ def mlp(i, o, h=(256, 256, 256)):
 class PlainSAC:
     """Reference SAC update in plain torch (Haarnoja et al. 2018 v2, CleanRL-style), same maths as ours."""
 
-    def __init__(self, device, gamma=0.99, tau=1e-3, lr=5e-4, target_entropy=-2.0, precision="fp32", fused=False):
+    def __init__(self, device, gamma=0.99, tau=1e-3, lr=5e-4, target_entropy=-2.0, precision="fp32", fused=False,
+                 capturable=False):
         self.actor = mlp(OBS, 2 * ACT).to(device)
         self.q1, self.q2 = mlp(OBS + ACT, 1).to(device), mlp(OBS + ACT, 1).to(device)
         for net in (self.actor, self.q1, self.q2):  # output layers in fp32 under autocast, as ours (nav.precision)
@@ -100,6 +101,7 @@ class PlainSAC:
             p.requires_grad_(False)
         self.log_alpha = torch.zeros((), device=device, requires_grad=True)
         kw = {"fused": True} if fused else {"foreach": True}
+        kw["capturable"] = capturable  # a CUDA graph replays Adam's step counter from the device
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=lr, **kw)
         self.opt_q = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=lr, **kw)
         self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=lr, **kw)
@@ -183,12 +185,14 @@ def best_rate(fns: dict, n: int, repeats: int, device) -> tuple[dict, list[dict]
 
 
 ALGOS = ("ddpg", "sac", "pddrl", "pdsrl")
-SETTINGS = {  # name: (optim.precision, optim.compile, optim.fused)
-    "fp32_eager": ("fp32", False, False),  # the old default: the baseline of every speed-up
-    "bf16_eager": ("bf16", False, False),
-    "bf16_kernels": ("bf16", "kernels", False),  # the default of the previous commit
-    "bf16_kernels_fused": ("bf16", "kernels", True),  # the default here (precision / compile / fused: auto)
-    "bf16_update": ("bf16", "update", False),  # fused Adam does not trace (nav.agents.resolve_fused)
+SETTINGS = {  # name: (optim.precision, optim.compile, optim.fused, optim.cudagraphs)
+    "fp32_eager": ("fp32", False, False, False),  # the old default: the baseline of every speed-up
+    "bf16_eager": ("bf16", False, False, False),
+    "bf16_kernels": ("bf16", "kernels", False, False),  # the default of the previous commit
+    "bf16_kernels_fused": ("bf16", "kernels", True, False),  # the default here (precision / compile / fused: auto)
+    "bf16_update": ("bf16", "update", False, False),  # fused Adam does not trace (nav.agents.resolve_fused)
+    "bf16_kernels_cudagraphs": ("bf16", "kernels", True, True),  # CUDA only (skipped on CPU)
+    "bf16_update_cudagraphs": ("bf16", "update", False, True),  # CUDA only: TorchRL sota SAC's compile + cudagraphs
 }
 
 
@@ -197,15 +201,20 @@ def build(device: torch.device, B: int, settings: list[str]) -> dict:
     spec = Bounded(-torch.ones(ACT), torch.ones(ACT), (ACT,))
     fns = {}
     for name in settings:
-        precision, comp, fused = SETTINGS[name]
+        precision, comp, fused, graphs = SETTINGS[name]
         for algo in ALGOS:
             cfg = load_cfg(algo)
             cfg.optim.precision, cfg.optim.compile, cfg.optim.fused = precision, comp, fused
+            cfg.optim.cudagraphs = graphs
             agent = make_agent(cfg, spec, device=device)
             td = batch(B, device)
             fns[f"{name}/{algo}"] = lambda agent=agent, td=td: update(agent, td)
-        plain = PlainSAC(device, precision=precision, fused=fused)
+        plain = PlainSAC(device, precision=precision, fused=fused, capturable=graphs)
         step = torch.compile(plain.update, dynamic=False) if comp == "update" else plain.update
+        if graphs:  # as nav.agents' optim.cudagraphs and TorchRL's sota SAC
+            from tensordict.nn import CudaGraphModule
+
+            step = CudaGraphModule(step, in_keys=[], out_keys=[], warmup=3)
         td_plain = batch(B, device)
         fns[f"{name}/sac_plain"] = lambda step=step, td=td_plain: step(td)
     for key, fn in fns.items():  # warm-up: allocator, lazy init, cuBLAS, and compilation
@@ -272,8 +281,9 @@ def main():
         if dev.startswith("cpu"):
             threads = int(dev[3:] or 1)
             torch.set_num_threads(threads)
-            cpu_fns = cpu_fns or build(torch.device("cpu"), args.batch, settings)  # compiled once, timed per count
-            r = bench_device(torch.device("cpu"), cpu_fns, settings, n, repeats)
+            cpu_settings = [name for name in settings if not SETTINGS[name][3]]  # CUDA graphs need CUDA
+            cpu_fns = cpu_fns or build(torch.device("cpu"), args.batch, cpu_settings)  # compiled once, timed per count
+            r = bench_device(torch.device("cpu"), cpu_fns, cpu_settings, n, repeats)
             key = f"cpu_{threads}t"
         elif dev == "cuda":
             if not torch.cuda.is_available():

@@ -27,6 +27,9 @@ Speed (``optim.precision``, ``optim.compile``; measured in ``experiments/bench_l
   check, which decides whether the step is applied. The replay sampling stays outside (torchrl's C++ sum tree).
   On this CPU (torch 2.14.1, inductor C++ backend) it is *slower* than eager: inductor's kernels that store
   1-byte masks (ReLU's backward mask) run ~20x slower than eager's (bench_learner's ``--compile-probe``).
+- ``cudagraphs: true`` (CUDA only) replays the whole update, sync-free (``_graph_update``), as one CUDA graph
+  (tensordict's ``CudaGraphModule``), as TorchRL's sota SAC does; a non-finite update is detected after the
+  replay, with its step applied, and stops the run.
 - ``fused: auto`` uses torch's fused Adam (one kernel per parameter tensor for the whole step; CPU and CUDA):
   +7-15 % updates/s on this CPU, the same maths as the multi-tensor (``foreach``) Adam it replaces.
 - ``compile: auto`` = ``kernels`` where inductor can build kernels (a C++ compiler on PATH, or CUDA), else
@@ -83,6 +86,8 @@ class Agent:
     compile: str | None = None  # resolved optim.compile: None (eager) | "kernels" | "update"
     compile_fallback: bool = False  # optim.compile=auto: a compilation failure warns and runs eager
     fused: bool = False  # resolved optim.fused: fused Adam kernels (else foreach)
+    cudagraphs: bool = False  # optim.cudagraphs: the whole update replayed as one CUDA graph (CudaGraphModule)
+    graph_fn: Callable | None = None  # the sync-free update (``_graph_update``), wrapped in CudaGraphModule
     # the two halves of update(): eager functions, or their torch.compile'd versions after the first update
     forward_fn: Callable | None = None
     step_fn: Callable | None = None
@@ -214,7 +219,10 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
     }
     compile_mode, compile_fallback = resolve_compile(o.get("compile", False), device)
     fused = resolve_fused(o.get("fused", False), device, compile_mode)
+    cudagraphs = resolve_cudagraphs(o.get("cudagraphs", False), device, o)
     adam_kernels = {"fused": True, "foreach": None} if fused else {"fused": None, "foreach": bool(_get(o, "foreach", True))}
+    if cudagraphs:
+        adam_kernels["capturable"] = True  # Adam's step counter on the device: a graph replay cannot read the host
     optimizers = {}
     for name, params in groups.items():
         plist = list(params.values(True, True)) if isinstance(params, TensorDictBase) else list(params)
@@ -246,6 +254,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
         params=[p for opt in optimizers.values() for g in opt.param_groups for p in g["params"]],
         precision=resolve_precision(_get(o, "precision", "fp32"), device),
         fused=fused,
+        cudagraphs=cudagraphs,
     )
     agent.compile, agent.compile_fallback = compile_mode, compile_fallback
     _eager(agent)
@@ -287,12 +296,27 @@ def resolve_compile(value, device: torch.device) -> tuple[str | None, bool]:
     raise ValueError(f"optim.compile={value!r} is not one of false, kernels, update, true (= update), auto")
 
 
+def resolve_cudagraphs(value, device, optim_cfg=None) -> bool:
+    """``optim.cudagraphs`` -> bool. true needs a CUDA learner, and a run that stops at the first non-finite update
+    (``optim.max_nonfinite_updates: 0``): inside a graph the NaN/inf check cannot skip the step (see
+    ``_graph_update``)."""
+    if value is None or value is False:
+        return False
+    if value is not True:
+        raise ValueError(f"optim.cudagraphs={value!r} is not one of true, false")
+    if torch.device(device).type != "cuda":
+        raise ValueError(f"optim.cudagraphs=true needs a CUDA learner (device=cuda); this learner is on {device}")
+    if int(_get(optim_cfg, "max_nonfinite_updates", 0)) > 0:
+        raise ValueError("optim.cudagraphs=true cannot skip non-finite updates: set optim.max_nonfinite_updates=0")
+    return True
+
+
 def load_optimizer_state(agent: Agent, states: dict) -> None:
     """Load each optimiser's saved state, keeping this run's Adam kernels: torch's ``load_state_dict`` would also
     restore the saved run's ``fused`` / ``foreach`` flags (a fused checkpoint resumed under ``compile: update``
     would then break its graph)."""
     for name, opt in agent.optimizers.items():
-        flags = {k: opt.param_groups[0][k] for k in ("fused", "foreach")}
+        flags = {k: opt.param_groups[0][k] for k in ("fused", "foreach", "capturable")}
         opt.load_state_dict(states[name])
         for g in opt.param_groups:
             g.update(flags)
@@ -362,6 +386,41 @@ def _compile(agent: Agent) -> None:
     agent.compiled = True
 
 
+def _graph_update(agent: Agent, work: TensorDictBase) -> TensorDict:
+    """The whole update without a host sync, for ``optim.cudagraphs``: losses, backward, the NaN/inf flag, every
+    optimiser step and the soft update. Returns the metrics, ``finite`` (a device bool) and ``td_error`` [B].
+
+    The difference from ``_update``: a replayed graph cannot branch on a device value, so the step is applied
+    whatever ``finite`` says, and the caller reads ``finite`` after the replay; ``nav.train`` then stops the run
+    (``resolve_cudagraphs`` refuses ``max_nonfinite_updates > 0``) pointing at the last good checkpoint."""
+    total, metrics = agent.forward_fn(work)
+    total.backward()
+    grads = [p.grad for p in agent.params if p.grad is not None]
+    metrics["finite"] = torch.isfinite(torch.stack([total.detach(), *torch._foreach_norm(grads)])).all()
+    _step(agent, raw=agent.compile == "update")
+    for opt in agent.optimizers.values():
+        opt.zero_grad(set_to_none=True)
+    metrics["td_error"] = work.get("td_error").detach()
+    return metrics
+
+
+def _cudagraph(agent: Agent) -> None:
+    """Wrap ``_graph_update`` in tensordict's ``CudaGraphModule``, as TorchRL's sota SAC does (its
+    ``optim.compile`` modes apply inside: ``kernels`` compiles the Huber loss, ``update`` the whole function).
+    The graph is recorded at the third call; the batch must keep its keys and shapes (the replay guarantees it).
+    Without CUDA, CudaGraphModule runs the function as is (``resolve_cudagraphs`` refuses that for users; the
+    tests use it to check the function's maths on CPU)."""
+    from tensordict.nn import CudaGraphModule
+
+    def graph_update(work):
+        return _graph_update(agent, work)
+
+    fn = torch.compile(graph_update, fullgraph=True, dynamic=False) if agent.compile == "update" else graph_update
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "instantiated on a machine without CUDA" (the CPU tests)
+        agent.graph_fn = CudaGraphModule(fn, in_keys=[], out_keys=[], warmup=3, device=agent.device)
+
+
 def _eager(agent: Agent) -> None:
     agent.forward_fn = functools.partial(_forward, agent)
     agent.step_fn = functools.partial(_step, agent)
@@ -401,6 +460,14 @@ def _update(agent: Agent, batch: TensorDictBase) -> TensorDict:
     work = batch.exclude("td_error")
     if work.device != agent.device:
         work = work.to(agent.device)
+    if agent.cudagraphs:
+        if agent.graph_fn is None:
+            _cudagraph(agent)
+        if agent.device.type == "cuda":
+            torch.compiler.cudagraph_mark_step_begin()
+        out = agent.graph_fn(work)
+        batch.set("td_error", out.get("td_error").to(batch.device))
+        return out.exclude("td_error")
     total, metrics = agent.forward_fn(work)
     for opt in agent.optimizers.values():
         opt.zero_grad(set_to_none=True)

@@ -444,9 +444,12 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
                                 if nonfinite > max_bad:
                                     raise NonFiniteError(
                                         f"non-finite {', '.join(bad) or 'gradient'} at frame {frames} (update "
-                                        f"{updates}); the bad step was not applied. Last good checkpoint: "
-                                        f"{last_path if last_path.exists() else 'none yet'}. Lower optim.lr, "
-                                        f"or set optim.max_nonfinite_updates to skip bad batches")
+                                        f"{updates}); "
+                                        + ("the bad step was applied (optim.cudagraphs: the check runs after the "
+                                           "graph replay), so do not resume from the weights in memory. "
+                                           if agent.cudagraphs else "the bad step was not applied. ")
+                                        + f"Last good checkpoint: {last_path if last_path.exists() else 'none yet'}."
+                                        f" Lower optim.lr, or set optim.max_nonfinite_updates to skip bad batches")
                                 tqdm.write(f"[nav.train] skipped a non-finite update at frame {frames} "
                                            f"({nonfinite}/{max_bad} allowed)", file=sys.stderr)
                                 continue
@@ -542,6 +545,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
         "updates": updates, "wall_time_s": elapsed, "sps": (frames - frames0) / max(elapsed, 1e-9),
         "updates_per_s": (updates - updates0) / max(t_train, 1e-9), "device": str(device),
         "precision": agent.precision, "compile": agent.compile or "false", "fused": agent.fused,  # as resolved (auto)
+        "cudagraphs": agent.cudagraphs,
         "final_eval": {k: final[k] for k in ("success", "collision", "timeout") if k in final},
         **stats.row(),
     }

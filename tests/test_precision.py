@@ -25,7 +25,15 @@ from test_agents_learn import (  # tests/test_agents_learn.py; one_thread: its a
 from torchrl.objectives import SoftUpdate
 
 import nav.losses.d4pg as d4pg
-from nav.agents import _forward, load_optimizer_state, make_agent, resolve_compile, resolve_fused, update
+from nav.agents import (
+    _forward,
+    load_optimizer_state,
+    make_agent,
+    resolve_compile,
+    resolve_cudagraphs,
+    resolve_fused,
+    update,
+)
 from nav.precision import AutocastLinear, Fp32OutputLinear, autocast, resolve_precision
 from nav.target import FusedSoftUpdate
 
@@ -241,6 +249,67 @@ def test_fused_adam_equals_foreach_adam_and_shares_its_checkpoints(algo):
         resolve_fused(True, torch.device("cpu"), "update")
     assert resolve_fused("auto", torch.device("cpu")) is True
     assert resolve_fused("auto", torch.device("cpu"), "update") is False  # traced foreach Adam instead
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "sac"])
+def test_cudagraph_update_equals_eager_update(algo):
+    """``optim.cudagraphs``: the sync-free update that CudaGraphModule records (``_graph_update``) is the eager
+    update's maths: same losses, weights, targets and td_error over several steps. Checked on CPU, where
+    CudaGraphModule runs the function without recording (the recording itself needs a GPU: not run here)."""
+    ref, graph = agent_pair(algo, precision="fp32")
+    graph.cudagraphs = True  # resolve_cudagraphs refuses a CPU learner; the function is what is tested here
+    for i in range(4):
+        td_ref, td_graph = batch(seed=i), batch(seed=i)
+        torch.manual_seed(i)
+        m_ref = update(ref, td_ref)
+        torch.manual_seed(i)
+        m_graph = update(graph, td_graph)
+        assert bool(m_graph["finite"])
+        torch.testing.assert_close(m_graph["loss_value"], m_ref["loss_value"], rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(td_graph["td_error"], td_ref["td_error"], rtol=1e-5, atol=1e-6)
+    from tensordict.nn import CudaGraphModule
+
+    assert isinstance(graph.graph_fn, CudaGraphModule)  # the calls went through the wrapper
+    for a, b in zip(ref.params, graph.params, strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-6)
+    targets = dict(graph.loss_module.named_buffers())
+    for k, v in ref.loss_module.named_buffers():
+        torch.testing.assert_close(targets[k], v, rtol=1e-5, atol=1e-6)
+    bad = batch(seed=9)
+    bad["next", "reward"][0] = float("nan")
+    assert not bool(update(graph, bad)["finite"])  # detected after the (applied) step; nav.train stops the run
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="records a CUDA graph: needs a GPU (experiments/gpu_check.sh)")
+@pytest.mark.parametrize("algo", ["ddpg", "sac", "pdsrl"])
+def test_cudagraph_update_records_and_replays_on_cuda(algo):
+    """On a GPU: the recorded graph (from the third call on) replays the eager CUDA update's maths."""
+    dev = torch.device("cuda")
+    torch.manual_seed(0)
+    ref = make_agent(load_cfg(algo, hidden=[64, 64]), SPEC, device=dev)
+    graph = make_agent(load_cfg(algo, hidden=[64, 64], **{"optim.cudagraphs": True}), SPEC, device=dev)
+    graph.loss_module.load_state_dict(ref.loss_module.state_dict())
+    for i in range(6):
+        td = batch(seed=i).to(dev)
+        m_ref, m_graph = update(ref, td.clone()), update(graph, td.clone())
+        assert bool(m_graph["finite"])
+        if algo == "ddpg":  # deterministic: the same numbers (SAC's draws differ between the two agents' streams)
+            torch.testing.assert_close(m_graph["loss_value"], m_ref["loss_value"], rtol=1e-4, atol=1e-4)
+    assert graph.graph_fn.counter >= 3  # recorded, then replayed
+    if algo == "ddpg":
+        for a, b in zip(ref.params, graph.params, strict=True):
+            torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-5)
+
+
+def test_cudagraphs_needs_cuda_and_no_skipped_updates():
+    with pytest.raises(ValueError, match="needs a CUDA learner.*cpu"):
+        resolve_cudagraphs(True, torch.device("cpu"))
+    with pytest.raises(ValueError, match="max_nonfinite_updates=0"):
+        resolve_cudagraphs(True, torch.device("cuda"), {"max_nonfinite_updates": 3})
+    with pytest.raises(ValueError, match="'yes'"):
+        resolve_cudagraphs("yes", torch.device("cuda"))
+    assert resolve_cudagraphs(True, torch.device("cuda"), {"max_nonfinite_updates": 0}) is True
+    assert resolve_cudagraphs(False, torch.device("cpu")) is False
 
 
 def test_bad_precision_or_compile_is_named():

@@ -13,3 +13,4 @@ fused: auto                # fused Adam kernels (same maths, +7-15 % updates/s o
 max_nonfinite_updates: 0  # a NaN/inf loss or gradient stops the run (exit 1, naming loss and frame); N > 0 skips up to N bad batches first
 precision: auto            # bf16 | fp32 | auto: bf16 autocast of the network forwards, fp32 weights/optimiser/outputs/losses (nav.precision); auto = bf16 on CPUs with AMX/AVX512-BF16 and on CUDA, else fp32
 compile: auto              # false | kernels | update | auto: torch.compile the fused loss kernels (kernels: the quantile Huber loss) or the whole update (update; slower than eager on this CPU); auto = kernels where a C++ compiler (CPU) or CUDA is present, eager if compiling fails (nav.agents)
+cudagraphs: false          # CUDA only: replay the whole update as one CUDA graph (tensordict CudaGraphModule, as TorchRL's sota SAC); needs max_nonfinite_updates: 0 (nav.agents)
