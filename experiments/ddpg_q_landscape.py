@@ -1,0 +1,123 @@
+"""Why the DDPG-family policies circle on S1 (issue 10 item 3): does the critic prefer what the actor does?
+
+Usage: python experiments/ddpg_q_landscape.py <run dir> [<run dir> ...] [--grid 21] [--trials-per-target 5]
+
+For each trained DDPG / PDDRL run (final checkpoint) it rolls out the deterministic policy with the paper's
+protocol (the run's own env knobs) and, at the states it visits, compares the actor's action mu(s) with the
+critic's preferred action argmax_a Q(s, a) over a grid of the [-1, 1]^2 action box (Q = the scalar critic, or
+sum_j z_j p_j for the categorical critic). It reports:
+
+- ``saturated``: the fraction of visited states where the actor's angular command |a_w| > 0.99;
+- ``preact_abs_median``: the actor's pre-tanh output at those states (|x| ~ 4 is tanh's flat tail);
+- ``critic_agrees``: the fraction of states whose critic argmax lies within 0.2 of mu(s) (both dimensions);
+- ``q_gap_median``: max_a Q(s, a) - Q(s, mu(s)), what the actor leaves on the table by the critic's own account;
+- ``q_mu_median`` / ``q_range_median``: Q(s, mu(s)) and max_a - min_a Q(s, a) (how flat the critic is);
+- ``argmax_a_w_abs_median`` / ``argmax_a_v_median``: where the critic's preferred actions sit.
+
+If the critic agrees with the saturated actor, spinning in place is what the critic values (a value-learning
+problem: the sparse reward); if it prefers other actions while the actor stays saturated, the actor cannot follow
+its critic (tanh's gradient vanishes in saturation: an optimisation problem). The last line per run is JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import Bounded
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from nav.agents import make_agent  # noqa: E402
+from nav.checkpoint import load_checkpoint, resolve_checkpoint_path  # noqa: E402
+from nav.envs.knobs import train_env_knobs  # noqa: E402
+from nav.protocol import evaluate_policy  # noqa: E402
+
+
+class Recorder(torch.nn.Module):
+    """The deterministic actor, recording the observations it acts on."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net, self.seen = net, []
+
+    def forward(self, obs):
+        self.seen.append(obs.detach().clone())
+        return self.net(obs)
+
+
+def q_values(loss, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Q(s, a) for every (state, action) pair: obs [S, D], actions [A, 2] -> [S, A]."""
+    S, A = obs.shape[0], actions.shape[0]
+    td = TensorDict({"observation": obs[:, None].expand(S, A, -1).reshape(S * A, -1),
+                     "action": actions[None].expand(S, A, -1).reshape(S * A, -1)}, [S * A])
+    with loss.value_network_params.to_module(loss.value_network):
+        out = loss.value_network(td).get("state_action_value")
+    if out.shape[-1] > 1:  # categorical critic: expected value over the support
+        out = (out.softmax(-1) * loss.support).sum(-1, keepdim=True)
+    return out.reshape(S, A)
+
+
+def study(run: Path, grid: int, trials_per_target: int) -> dict:
+    ckpt = load_checkpoint(resolve_checkpoint_path(run))
+    cfg = OmegaConf.create(ckpt["cfg"])
+    if cfg.agent.algo not in ("ddpg", "pddrl"):
+        raise SystemExit(f"{run}: agent {cfg.agent.name} is not a deterministic-actor agent (ddpg, pddrl)")
+    agent = make_agent(cfg, Bounded(-1.0, 1.0, shape=(2,)))
+    agent.loss_module.load_state_dict(ckpt["state"]["loss"])
+    loss = agent.loss_module
+    net = loss.actor_network.module  # DeterministicActorNet, with the trained weights after load_state_dict
+    with loss.actor_network_params.to_module(loss.actor_network):
+        rec = Recorder(net)
+        policy = TensorDictModule(rec, in_keys=["observation"], out_keys=["action"])
+        _, s = evaluate_policy(policy, cfg.scenario.name, trials_per_target=trials_per_target, seed=int(cfg.seed),
+                               **train_env_knobs(ckpt["cfg"]))
+        with torch.no_grad():
+            obs = torch.cat(rec.seen)[:: max(1, sum(len(o) for o in rec.seen) // 2000)]  # <= ~2000 states
+            pre = net.preactivation(obs)
+            mu = torch.tanh(pre)
+    lin = torch.linspace(-1, 1, grid)
+    actions = torch.stack(torch.meshgrid(lin, lin, indexing="ij"), -1).reshape(-1, 2)  # (a_v, a_w)
+    with torch.no_grad():
+        q_grid = q_values(loss, obs, actions)
+        q_mu = torch.stack([q_values(loss, obs[i:i + 1], mu[i:i + 1])[0, 0] for i in range(len(obs))])
+    best = actions[q_grid.argmax(1)]
+    agrees = ((best - mu).abs() <= 0.2).all(-1)
+    return {
+        "run": str(run), "agent": cfg.agent.name, "seed": int(cfg.seed), "eval_success": s["success"],
+        "states": int(len(obs)),
+        "saturated": round(float((mu[:, 1].abs() > 0.99).float().mean()), 3),
+        "preact_abs_median": [round(float(x), 2) for x in pre.abs().median(0).values],
+        "mu_median": [round(float(x), 3) for x in mu.median(0).values],
+        "critic_agrees": round(float(agrees.float().mean()), 3),
+        "q_gap_median": round(float((q_grid.max(1).values - q_mu).median()), 3),
+        "q_mu_median": round(float(q_mu.median()), 3),
+        "q_range_median": round(float((q_grid.max(1).values - q_grid.min(1).values).median()), 3),
+        "argmax_a_w_abs_median": round(float(best[:, 1].abs().median()), 3),
+        "argmax_a_v_median": round(float(best[:, 0].median()), 3),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("runs", nargs="+")
+    ap.add_argument("--grid", type=int, default=21)
+    ap.add_argument("--trials-per-target", type=int, default=5)
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    for run in a.runs:
+        r = study(Path(run), a.grid, a.trials_per_target)
+        print(f"{r['agent']} seed {r['seed']} (eval {r['eval_success']:.0f} %): saturated {r['saturated']}, "
+              f"critic agrees {r['critic_agrees']}, Q gap {r['q_gap_median']} (Q(mu) {r['q_mu_median']}, range "
+              f"{r['q_range_median']}), critic "
+              f"argmax |a_w| {r['argmax_a_w_abs_median']}, a_v {r['argmax_a_v_median']}")
+        print(json.dumps(r))
+
+
+if __name__ == "__main__":
+    main()
