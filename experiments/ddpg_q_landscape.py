@@ -33,22 +33,11 @@ from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments.sac_eval_action import Recorder  # noqa: E402  (an actor net that records what it sees)
 from nav.agents import make_agent  # noqa: E402
 from nav.checkpoint import load_checkpoint, resolve_checkpoint_path  # noqa: E402
 from nav.envs.knobs import train_env_knobs  # noqa: E402
 from nav.protocol import evaluate_policy  # noqa: E402
-
-
-class Recorder(torch.nn.Module):
-    """The deterministic actor, recording the observations it acts on."""
-
-    def __init__(self, net):
-        super().__init__()
-        self.net, self.seen = net, []
-
-    def forward(self, obs):
-        self.seen.append(obs.detach().clone())
-        return self.net(obs)
 
 
 def q_values(loss, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

@@ -37,7 +37,8 @@ from nav.protocol import evaluate_policy  # noqa: E402
 
 
 class Recorder(torch.nn.Module):
-    """tanh-Gaussian actor net that records the observations it is called on."""
+    """An actor net (tanh-Gaussian here, deterministic in ddpg_q_landscape) that records the observations it is
+    called on."""
 
     def __init__(self, net):
         super().__init__()
