@@ -1,8 +1,9 @@
 """Why the DDPG-family policies circle on S1 (issue 10 item 3): does the critic prefer what the actor does?
+(Also for SAC / PDSRL runs, whose deterministic evaluation action tanh(loc) stalls short of some targets.)
 
 Usage: python experiments/ddpg_q_landscape.py <run dir> [<run dir> ...] [--grid 21] [--trials-per-target 5]
 
-For each trained DDPG / PDDRL run (final checkpoint) it rolls out the deterministic policy with the paper's
+For each trained run (final checkpoint) it rolls out the deterministic policy with the paper's
 protocol (the run's own env knobs) and, at the states it visits, compares the actor's action mu(s) with the
 critic's preferred action argmax_a Q(s, a) over a grid of the [-1, 1]^2 action box (Q = the scalar critic, or
 sum_j z_j p_j for the categorical critic). It reports:
@@ -22,6 +23,7 @@ its critic (tanh's gradient vanishes in saturation: an optimisation problem). Th
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -41,34 +43,50 @@ from nav.protocol import evaluate_policy  # noqa: E402
 
 
 def q_values(loss, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """Q(s, a) for every (state, action) pair: obs [S, D], actions [A, 2] -> [S, A]."""
+    """Q(s, a) for every (state, action) pair: obs [S, D], actions [A, 2] -> [S, A]. DDPG: the critic; PDDRL: the
+    categorical critic's mean sum_j z_j p_j; SAC / PDSRL: the min over the twin critics (of the quantiles' mean,
+    or the Gaussian's mean), the value their actor loss maximises."""
     S, A = obs.shape[0], actions.shape[0]
     td = TensorDict({"observation": obs[:, None].expand(S, A, -1).reshape(S * A, -1),
                      "action": actions[None].expand(S, A, -1).reshape(S * A, -1)}, [S * A])
-    with loss.value_network_params.to_module(loss.value_network):
-        out = loss.value_network(td).get("state_action_value")
-    if out.shape[-1] > 1:  # categorical critic: expected value over the support
-        out = (out.softmax(-1) * loss.support).sum(-1, keepdim=True)
-    return out.reshape(S, A)
+    if hasattr(loss, "value_network"):  # ddpg, pddrl
+        with loss.value_network_params.to_module(loss.value_network):
+            out = loss.value_network(td).get("state_action_value")
+        if out.shape[-1] > 1:  # categorical critic: expected value over the support
+            out = (out.softmax(-1) * loss.support).sum(-1, keepdim=True)
+        return out.reshape(S, A)
+    qs = []
+    for c in range(loss.num_qvalue_nets):
+        with loss.qvalue_network_params[c].to_module(loss.qvalue_network):
+            out = loss.qvalue_network(td.clone()).get("state_action_value")
+        qs.append(out[..., :1] if getattr(loss, "variant", None) == "gaussian" else out.mean(-1, keepdim=True))
+    return torch.stack(qs).min(0).values.reshape(S, A)
 
 
 def study(run: Path, grid: int, trials_per_target: int) -> dict:
+    from nav.models import TanhMean
+
     ckpt = load_checkpoint(resolve_checkpoint_path(run))
     cfg = OmegaConf.create(ckpt["cfg"])
-    if cfg.agent.algo not in ("ddpg", "pddrl"):
-        raise SystemExit(f"{run}: agent {cfg.agent.name} is not a deterministic-actor agent (ddpg, pddrl)")
     agent = make_agent(cfg, Bounded(-1.0, 1.0, shape=(2,)))
     agent.loss_module.load_state_dict(ckpt["state"]["loss"])
     loss = agent.loss_module
-    net = loss.actor_network.module  # DeterministicActorNet, with the trained weights after load_state_dict
-    with loss.actor_network_params.to_module(loss.actor_network):
+    deterministic = cfg.agent.algo in ("ddpg", "pddrl")
+    if deterministic:  # DeterministicActorNet: mu = tanh(preactivation)
+        net = loss.actor_network.module
+        params = loss.actor_network_params.to_module(loss.actor_network)
+    else:  # GaussianActorNet: the evaluation action tanh(loc) (agent.eval_action: median)
+        net = agent.policy_eval.module.actor_net.eval()
+        params = contextlib.nullcontext()
+    with params:
         rec = Recorder(net)
-        policy = TensorDictModule(rec, in_keys=["observation"], out_keys=["action"])
+        module = rec if deterministic else TanhMean(rec, "median")
+        policy = TensorDictModule(module, in_keys=["observation"], out_keys=["action"])
         _, s = evaluate_policy(policy, cfg.scenario.name, trials_per_target=trials_per_target, seed=int(cfg.seed),
                                **train_env_knobs(ckpt["cfg"]))
         with torch.no_grad():
             obs = torch.cat(rec.seen)[:: max(1, sum(len(o) for o in rec.seen) // 2000)]  # <= ~2000 states
-            pre = net.preactivation(obs)
+            pre = net.preactivation(obs) if deterministic else net(obs)[0]  # pre-tanh output (loc for SAC)
             mu = torch.tanh(pre)
     lin = torch.linspace(-1, 1, grid)
     actions = torch.stack(torch.meshgrid(lin, lin, indexing="ij"), -1).reshape(-1, 2)  # (a_v, a_w)
