@@ -376,10 +376,10 @@ def main(argv=None) -> int:
     failed = [] if stopped else evaluate_all(evals, args.jobs)  # stopping: export what finished, start nothing new
     n = export_results(out, results)
     rep = subprocess.call([sys.executable, "-m", "nav.report", str(results), "--out", str(results / "report")])
-    done = sum(run_state(c.run_dir(out)) == "done" for c in cells)
-    print(f"[nav.paper] {done}/{len(cells)} training runs done ({len(finished['done'])} this time); "
-          f"{len(finished['interrupted'])} stopped with checkpoints, {len(finished['not_started'])} not started, "
-          f"{len(finished['crashed']) + len(finished['crashed_before'])} crashed (see crashed.json); "
+    states = [run_state(c.run_dir(out)) for c in cells]  # the runs' state on disk now (--skip-train trains none)
+    print(f"[nav.paper] {states.count('done')}/{len(cells)} training runs done ({len(finished['done'])} this time); "
+          f"{states.count('resume')} stopped with checkpoints, {states.count('new')} not started, "
+          f"{states.count('running')} running elsewhere, {states.count('crashed')} crashed (see crashed.json); "
           f"{len(failed)} evaluation(s) failed; {n} run(s) exported to {results}; report rc={rep}")
     for cmd in failed:
         print(f"  failed: {cmd}")
