@@ -450,6 +450,7 @@ def update(agent: Agent, batch: TensorDictBase) -> TensorDict:
                 )
                 agent.compile = None
                 _eager(agent)
+                agent.graph_fn = None  # optim.cudagraphs: re-wrapped around the eager function at the next call
     return _update(agent, batch)
 
 
