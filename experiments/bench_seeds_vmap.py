@@ -143,18 +143,16 @@ class KSeedLoss:
     """
 
     def __init__(self, algo: str, k: int, precision: str):
-        from omegaconf import OmegaConf
         from tensordict import TensorDict
         from torchrl.data import Bounded
 
+        from experiments.bench_learner import load_cfg
         from nav.agents import make_agent
 
-        root = Path(__file__).resolve().parents[1]
         agents = []
         for i in range(k):
             torch.manual_seed(i)
-            cfg = OmegaConf.create({"agent": OmegaConf.load(root / f"configs/agent/{algo}.yaml"),
-                                    "optim": OmegaConf.load(root / "configs/optim/default.yaml")})
+            cfg = load_cfg(algo)
             cfg.optim.precision = precision
             agents.append(make_agent(cfg, Bounded(-torch.ones(ACT), torch.ones(ACT), (ACT,))))
         self.agent = agents[0]

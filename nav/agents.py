@@ -386,6 +386,12 @@ def _compile(agent: Agent) -> None:
     agent.compiled = True
 
 
+def _all_finite(agent: Agent, total: torch.Tensor) -> torch.Tensor:
+    """A device bool: the summed loss and every gradient norm are finite (one stack, no host sync)."""
+    grads = [p.grad for p in agent.params if p.grad is not None]
+    return torch.isfinite(torch.stack([total.detach(), *torch._foreach_norm(grads)])).all()
+
+
 def _graph_update(agent: Agent, work: TensorDictBase) -> TensorDict:
     """The whole update without a host sync, for ``optim.cudagraphs``: losses, backward, the NaN/inf flag, every
     optimiser step and the soft update. Returns the metrics, ``finite`` (a device bool) and ``td_error`` [B].
@@ -395,8 +401,7 @@ def _graph_update(agent: Agent, work: TensorDictBase) -> TensorDict:
     (``resolve_cudagraphs`` refuses ``max_nonfinite_updates > 0``) pointing at the last good checkpoint."""
     total, metrics = agent.forward_fn(work)
     total.backward()
-    grads = [p.grad for p in agent.params if p.grad is not None]
-    metrics["finite"] = torch.isfinite(torch.stack([total.detach(), *torch._foreach_norm(grads)])).all()
+    metrics["finite"] = _all_finite(agent, total)
     _step(agent, raw=agent.compile == "update")
     for opt in agent.optimizers.values():
         opt.zero_grad(set_to_none=True)
@@ -475,8 +480,7 @@ def _update(agent: Agent, batch: TensorDictBase) -> TensorDict:
     total.backward()
     # A NaN/inf loss or gradient must not reach the weights: Adam would spread it to every parameter and the run
     # would go on, reporting garbage. Check once per update (one host sync), skip the step if anything is bad.
-    grads = [p.grad for p in agent.params if p.grad is not None]
-    finite = bool(torch.isfinite(torch.stack([total.detach(), *torch._foreach_norm(grads)])).all())
+    finite = bool(_all_finite(agent, total))
     if finite:
         agent.step_fn()
     else:
