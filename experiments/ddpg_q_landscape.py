@@ -42,13 +42,16 @@ from nav.envs.knobs import train_env_knobs  # noqa: E402
 from nav.protocol import evaluate_policy  # noqa: E402
 
 
-def q_values(loss, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """Q(s, a) for every (state, action) pair: obs [S, D], actions [A, 2] -> [S, A]. DDPG: the critic; PDDRL: the
-    categorical critic's mean sum_j z_j p_j; SAC / PDSRL: the min over the twin critics (of the quantiles' mean,
-    or the Gaussian's mean), the value their actor loss maximises."""
-    S, A = obs.shape[0], actions.shape[0]
-    td = TensorDict({"observation": obs[:, None].expand(S, A, -1).reshape(S * A, -1),
-                     "action": actions[None].expand(S, A, -1).reshape(S * A, -1)}, [S * A])
+def q_values(loss, obs: torch.Tensor, actions: torch.Tensor, pairs: bool = False) -> torch.Tensor:
+    """Q(s, a) for every (state, action) pair: obs [S, D], actions [A, 2] -> [S, A] (``pairs``: row i with
+    action i, [S] -> [S, 1]). DDPG: the critic; PDDRL: the categorical critic's mean sum_j z_j p_j; SAC / PDSRL:
+    the min over the twin critics (of the quantiles' mean, or the Gaussian's mean), what their actor maximises."""
+    S, A = (obs.shape[0], 1) if pairs else (obs.shape[0], actions.shape[0])
+    if pairs:
+        td = TensorDict({"observation": obs, "action": actions}, [S])
+    else:
+        td = TensorDict({"observation": obs[:, None].expand(S, A, -1).reshape(S * A, -1),
+                         "action": actions[None].expand(S, A, -1).reshape(S * A, -1)}, [S * A])
     if hasattr(loss, "value_network"):  # ddpg, pddrl
         with loss.value_network_params.to_module(loss.value_network):
             out = loss.value_network(td).get("state_action_value")

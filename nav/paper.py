@@ -231,6 +231,8 @@ def train_all(cells, out: Path, *, jobs: int, threads, deadline: float | None, q
     pool = Jobs(out, jobs, deadline)
     spf = seconds_per_frame(out)
     bar = tqdm(total=len(cells), initial=done0, unit="run", desc="nav.paper train", dynamic_ncols=True)
+    # The postfix (ETA) is redrawn each second on a terminal, every 5 minutes into a log file (a line a second there).
+    redraw_s, last_draw = (1.0 if sys.stderr.isatty() else 300.0), 0.0
 
     def eta() -> float:
         left = sum(frames_left(c.run_dir(out), budget_of(c.scenario, quick)) * spf[c.approach.removesuffix("_p")]
@@ -257,7 +259,10 @@ def train_all(cells, out: Path, *, jobs: int, threads, deadline: float | None, q
                     bar.update(1)
                     spf = seconds_per_frame(out)
                 tqdm.write(f"[nav.paper] {kind:<11} {cell.approach}/{cell.scenario}/seed{cell.seed}")
-            bar.set_postfix(running=len(pool.running), queued=len(todo), eta_h=f"{eta() / 3600:.1f}")
+            bar.set_postfix(running=len(pool.running), queued=len(todo), eta_h=f"{eta() / 3600:.1f}", refresh=False)
+            if time.time() - last_draw >= redraw_s:
+                bar.refresh()
+                last_draw = time.time()
             if deadline is not None and not pool.running and todo and deadline - time.time() <= START_MARGIN_S:
                 break
             time.sleep(1.0)

@@ -423,3 +423,23 @@ def test_preact_penalty_is_unweighted_l2_of_pre_tanh_output(variant):
         (g,) = torch.autograd.grad(lm(td.clone())["loss_actor"], b)
         bias_grad[name] = g.abs().max().item()
     assert bias_grad["plain"] < 1e-6 < 0.1 < bias_grad["penalty"]
+
+
+@pytest.mark.parametrize("variant", ["pdsrl", "pdsrl-gaussian"])
+def test_dsac_reports_the_critics_mean_value_and_its_target(variant):
+    """q_mean / target_q_mean in metrics.csv (how a value drifting above the largest return shows): the batch
+    means of the critics' expected return and of the target the critic loss regresses on."""
+    agent = build(variant, final_layer_init=None)
+    loss = agent.loss_module
+    td = random_batch(32, steps=torch.full((32, 1), 2))
+    out = loss(td.clone())
+    z = loss._critic_out(td, loss.qvalue_network_params).detach()  # [C, B, F]
+    pred = z.mean() if variant == "pdsrl" else z[..., 0].mean()
+    torch.testing.assert_close(out["pred_value"], pred)
+    if variant == "pdsrl":  # the target's sample a' ~ pi differs per call: compare with its own call's stats
+        assert out["target_value"].shape == () and torch.isfinite(out["target_value"])
+        torch.manual_seed(0)
+        out = loss(td.clone())
+        torch.manual_seed(0)
+        torch.testing.assert_close(out["target_value"], loss.quantile_target(td.clone()).mean())
+    assert (out["pred_value"] - out["target_value"]).abs() > 1e-4  # two different numbers

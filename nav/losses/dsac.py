@@ -101,6 +101,17 @@ class DSACLoss(NavSACLoss):
     def eager_kernels(self) -> None:
         self._huber = quantile_huber_loss
 
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """SACLoss.forward plus "pred_value" / "target_value": the batch means of the critics' expected return and
+        of its target (``nav.agents`` logs them as q_mean / target_q_mean). SACLoss drops the critic loss's
+        metadata, so the critic loss leaves them in ``_value_stats``. They make a critic that drifts above the
+        largest possible return (+200 at the goal) visible in metrics.csv (README: "S3: a value bubble")."""
+        out = super().forward(tensordict)
+        pred, target = self._value_stats
+        out.set("pred_value", pred)
+        out.set("target_value", target)
+        return out
+
     # ----- helpers -------------------------------------------------------------------------------------
     def _critic_out(self, td: TensorDictBase, params) -> Tensor:
         """[C, B, F] outputs of the C vmapped critics."""
@@ -163,6 +174,7 @@ class DSACLoss(NavSACLoss):
         z = self._critic_out(tensordict, self.qvalue_network_params)  # [C, B, N]
         per_sample = self._huber(z, target.unsqueeze(0), self.taus, self.kappa).sum(0)  # [B]
         loss = self._reduce_loss(per_sample, tensordict=tensordict, weights=weights)
+        self._value_stats = (z.detach().mean(), target.mean())
         return loss, {"td_error": per_sample.detach()}
 
     def _gaussian_loss(self, tensordict: TensorDictBase):
@@ -196,4 +208,5 @@ class DSACLoss(NavSACLoss):
         )  # [C, B]
         loss = self._reduce_loss(per.sum(0), tensordict=tensordict, weights=weights)
         td_error = (y_q.unsqueeze(0) - q.detach()).abs().max(0).values
+        self._value_stats = (q.detach().mean(), y_q.mean())
         return loss, {"td_error": td_error}

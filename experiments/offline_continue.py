@@ -1,0 +1,93 @@
+"""Continue a run's learner offline: U more updates on its own replay, no new data (README, "a value bubble").
+
+Usage: python experiments/offline_continue.py <run dir> [--updates 4000] [--sampling per|uniform]
+                                              [--precision bf16|fp32] [--every 500]
+
+Loads ``checkpoints/last.pt`` (it must hold the replay: ``checkpoint.save_replay``), with its weights, targets,
+optimiser state and PER priorities, and runs ``nav.agents.update`` as ``nav.train`` does, without collecting.
+``--sampling uniform`` draws rows uniformly (PER weights 1) instead of from the PER sampler; ``--precision`` and
+the Adam kernels can differ from the run's. Every ``--every`` updates it prints, on a fixed probe of 4 096 stored
+rows, the critic's mean Q(s, a) per distance-to-goal bin and on the probe's terminal rows, and alpha. The question
+it answers: does the critic's drift continue on the data it already has (then it is the learner's dynamics, not
+the data collection), and does it depend on the sampling or the precision? The last line is JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from torchrl.data import Bounded
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments.ddpg_q_landscape import q_values  # noqa: E402
+from experiments.value_front import BINS  # noqa: E402
+from nav.agents import load_optimizer_state, make_agent, update  # noqa: E402
+from nav.checkpoint import load_checkpoint, resolve_checkpoint_path  # noqa: E402
+from nav.replay import make_replay_buffer  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run")
+    ap.add_argument("--updates", type=int, default=4000)
+    ap.add_argument("--sampling", choices=("per", "uniform"), default="per")
+    ap.add_argument("--precision", choices=("bf16", "fp32"), default=None, help="default: the run's")
+    ap.add_argument("--every", type=int, default=500)
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    ckpt = load_checkpoint(resolve_checkpoint_path(a.run, prefer=("last.pt",)))
+    if ckpt.get("replay") is None:
+        raise SystemExit(f"{ckpt['path']} holds no replay buffer (checkpoint.save_replay=false?)")
+    cfg = OmegaConf.create(ckpt["cfg"])
+    if a.precision:
+        cfg.optim.precision = a.precision
+    agent = make_agent(cfg, Bounded(-1.0, 1.0, shape=(2,)))
+    agent.loss_module.load_state_dict(ckpt["state"]["loss"])
+    load_optimizer_state(agent, ckpt["state"]["optim"])
+    rb = make_replay_buffer(cfg.replay, batch_size=int(cfg.optim.batch_size), device="cpu")
+    rb.load_state_dict(ckpt["replay"])
+    n, B = len(rb), int(cfg.optim.batch_size)
+    g = torch.Generator().manual_seed(1)
+    probe = rb._storage[torch.randint(0, n, (4096,), generator=g)]
+    dist, term = probe["observation"][:, 24], probe["next", "terminated"].squeeze(-1)
+    if a.sampling == "per" and not cfg.replay.prioritized:
+        raise SystemExit(f"--sampling per: run {a.run} uses a uniform replay")
+
+    def stats() -> dict:
+        with torch.no_grad():
+            q = q_values(agent.loss_module, probe["observation"], probe["action"], pairs=True)[:, 0]
+        out = {f"q_{lo}-{hi}": round(float(q[(dist >= lo) & (dist < hi)].mean()), 1)
+               for lo, hi in BINS if ((dist >= lo) & (dist < hi)).any()}
+        out["q_terminal_rows"] = round(float(q[term].mean()), 1) if term.any() else None
+        alpha = getattr(agent.loss_module, "_alpha", None)
+        out["alpha"] = None if alpha is None else round(float(alpha), 3)
+        return out
+
+    torch.manual_seed(0)
+    res = {"run": a.run, "frames": int(ckpt["frames"]), "sampling": a.sampling, "precision": agent.precision,
+           "trace": []}
+    for u in range(a.updates + 1):
+        if u % a.every == 0:
+            row = {"update": u, **stats()}
+            res["trace"].append(row)
+            print(json.dumps(row), flush=True)
+        if u == a.updates:
+            break
+        if a.sampling == "uniform":
+            batch = rb._storage[torch.randint(0, n, (B,))]
+            batch.set("priority_weight", torch.ones(B))
+        else:
+            batch = rb.sample()
+        update(agent, batch)
+        if a.sampling == "per":
+            rb.update_tensordict_priority(batch)
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()
