@@ -443,3 +443,28 @@ def test_dsac_reports_the_critics_mean_value_and_its_target(variant):
         torch.manual_seed(0)
         torch.testing.assert_close(out["target_value"], loss.quantile_target(td.clone()).mean())
     assert (out["pred_value"] - out["target_value"]).abs() > 1e-4  # two different numbers
+
+
+def test_quantile_target_clip_bounds_the_targets_and_only_them():
+    """agent.target_clip (off by default): y_j clamped to [lo, hi]; the unclipped targets are unchanged inside."""
+    agent = build("pdsrl", final_layer_init=None, target_clip=None)
+    loss = agent.loss_module
+    td = random_batch(64, steps=torch.full((64, 1), 2))
+    td["next", "reward"] = torch.linspace(-40.0, 240.0, 64).unsqueeze(-1)  # beyond both bounds at the ends
+    torch.manual_seed(0)
+    y = loss.quantile_target(td.clone())
+    loss.target_clip = (-20.0, 200.0)
+    torch.manual_seed(0)
+    yc = loss.quantile_target(td.clone())
+    assert y.min() < -20.0 and y.max() > 200.0  # the test reaches both bounds
+    assert yc.min() >= -20.0 and yc.max() <= 200.0
+    inside = (y > -20.0) & (y < 200.0)
+    torch.testing.assert_close(yc[inside], y[inside])
+
+
+def test_target_clip_is_validated():
+    with pytest.raises(ValueError, match="lo < hi"):
+        build("pdsrl", target_clip=[200.0, -20.0])
+    with pytest.raises(ValueError, match="quantile variant"):
+        build("pdsrl-gaussian", target_clip=[-20.0, 200.0])
+    assert build("pdsrl", target_clip=[-20, 200]).loss_module.target_clip == (-20.0, 200.0)

@@ -59,7 +59,10 @@ class DSACLoss(NavSACLoss):
     """Distributional SAC loss (PDSRL). Keyword args as torchrl's ``SACLoss`` plus:
 
     variant: "quantile" | "gaussian"; num_quantiles (quantile); kappa (Huber threshold, 1);
-    target_min: "elementwise" | "mean" (quantile); tau_b (gaussian, sigma-bar rate); bound_xi (gaussian, 3).
+    target_min: "elementwise" | "mean" (quantile); tau_b (gaussian, sigma-bar rate); bound_xi (gaussian, 3);
+    target_clip: None | (lo, hi): clamp the quantile targets y_j to [lo, hi] (quantile; not in the paper: the
+    return bounds that PDDRL's categorical support [-20, 200] imposes, as a remedy to test for the S3 value bubble
+    of the README, where the critic values the states next to a goal above the goal's +200).
     """
 
     def __init__(
@@ -73,6 +76,7 @@ class DSACLoss(NavSACLoss):
         target_min: str = "elementwise",
         tau_b: float = 0.005,
         bound_xi: float = 3.0,
+        target_clip: tuple[float, float] | None = None,
         **kwargs,
     ) -> None:
         if variant not in ("quantile", "gaussian"):
@@ -86,6 +90,14 @@ class DSACLoss(NavSACLoss):
         self.target_min = target_min
         self.tau_b = float(tau_b)
         self.bound_xi = float(bound_xi)
+        if target_clip is not None:
+            lo, hi = (float(x) for x in target_clip)
+            if not lo < hi:
+                raise ValueError(f"target_clip={list(target_clip)}: expected [lo, hi] with lo < hi")
+            if variant != "quantile":
+                raise ValueError(f"target_clip is for the quantile variant, not variant={variant!r}")
+            target_clip = (lo, hi)
+        self.target_clip = target_clip
         device = self.log_alpha.device
         self.register_buffer("taus", quantile_fractions(num_quantiles, device))
         # DSAC-T's sigma-bar per critic; -1 = not initialised (a std is > 0; the first batch sets it). Not NaN:
@@ -166,7 +178,8 @@ class DSACLoss(NavSACLoss):
                 idx = z_next.mean(-1).argmin(0)  # [B]
                 z_min = z_next.gather(0, idx.view(1, -1, 1).expand(1, *z_next.shape[1:])).squeeze(0)
             reward, discount = bootstrap_discount(self, tensordict)
-            return reward + discount * (z_min - self._alpha * next_log_prob.unsqueeze(-1))
+            y = reward + discount * (z_min - self._alpha * next_log_prob.unsqueeze(-1))
+            return y if self.target_clip is None else y.clamp(*self.target_clip)
 
     def _quantile_loss(self, tensordict: TensorDictBase):
         weights = self.critic_priority_weight(tensordict)  # w / max(w), or None
