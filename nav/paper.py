@@ -380,12 +380,15 @@ def main(argv=None) -> int:
     stopped = bool(finished.get("stopped_by_signal")) or (deadline is not None and time.time() >= deadline)
     failed = [] if stopped else evaluate_all(evals, args.jobs)  # stopping: export what finished, start nothing new
     n = export_results(out, results)
-    rep = subprocess.call([sys.executable, "-m", "nav.report", str(results), "--out", str(results / "report")])
+    # nothing finished yet (a first sweep stopped by its budget): no results, so no report, and not an error
+    rep = (subprocess.call([sys.executable, "-m", "nav.report", str(results), "--out", str(results / "report")])
+           if results.is_dir() else None)
     states = [run_state(c.run_dir(out)) for c in cells]  # the runs' state on disk now (--skip-train trains none)
     print(f"[nav.paper] {states.count('done')}/{len(cells)} training runs done ({len(finished['done'])} this time); "
           f"{states.count('resume')} stopped with checkpoints, {states.count('new')} not started, "
           f"{states.count('running')} running elsewhere, {states.count('crashed')} crashed (see crashed.json); "
-          f"{len(failed)} evaluation(s) failed; {n} run(s) exported to {results}; report rc={rep}")
+          f"{len(failed)} evaluation(s) failed; {n} run(s) exported to {results}; "
+          + ("no report (nothing exported yet)" if rep is None else f"report rc={rep}"))
     for cmd in failed:
         print(f"  failed: {cmd}")
     return 0 if not (finished["crashed"] or failed or rep) else 1

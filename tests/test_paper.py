@@ -41,8 +41,10 @@ def test_sweep_stops_at_budget_resumes_and_skips_done(tmp_path, monkeypatch):
     monkeypatch.setattr(paper, "START_MARGIN_S", 0.0)
     run = tmp_path / "sweep" / "train" / "ddpg" / "s1" / "seed0"
     # 1. a budget far shorter than the run: it is stopped by SIGTERM and leaves a resumable checkpoint
-    paper.main(_args(tmp_path, "--train-arg=collector.total_frames=200000", "--budget-hours", str(25 / 3600)))
+    # nothing has finished, so there are no results and no report yet: that is not a failure
+    assert paper.main(_args(tmp_path, "--train-arg=collector.total_frames=200000", "--budget-hours", str(25 / 3600))) == 0
     assert paper.run_state(run) == "resume", (run / "train.log").read_text()[-3000:]
+    assert not (tmp_path / "results" / "report").exists()
     stopped_at = load_checkpoint(run / "checkpoints" / "last.pt")["frames"]
     assert stopped_at > 0
     # 2. no budget: the run resumes from its checkpoint to the end, then evaluations, export and report follow
