@@ -2,11 +2,13 @@
 
 Usage: python experiments/offline_continue.py <run dir> [--updates 4000] [--sampling per|uniform]
                                               [--precision bf16|fp32] [--every 500]
+                                              [--override agent.target_clip=[-20,200] ...]
 
 Loads ``checkpoints/last.pt`` (it must hold the replay: ``checkpoint.save_replay``), with its weights, targets,
 optimiser state and PER priorities, and runs ``nav.agents.update`` as ``nav.train`` does, without collecting.
 ``--sampling uniform`` draws rows uniformly (PER weights 1) instead of from the PER sampler; ``--precision`` and
-the Adam kernels can differ from the run's. Every ``--every`` updates it prints, on a fixed probe of 4 096 stored
+the Adam kernels can differ from the run's; ``--override KEY=VALUE`` (OmegaConf dotted keys, YAML values) changes
+the run's config before the agent is built, e.g. a loss option to try on the same state. Every ``--every`` updates it prints, on a fixed probe of 4 096 stored
 rows, the critic's mean Q(s, a) per distance-to-goal bin and on the probe's terminal rows, and alpha. The question
 it answers: does the critic's drift continue on the data it already has (then it is the learner's dynamics, not
 the data collection), and does it depend on the sampling or the precision? The last line is JSON.
@@ -20,6 +22,7 @@ import sys
 from pathlib import Path
 
 import torch
+import yaml
 from omegaconf import OmegaConf
 from torchrl.data import Bounded
 
@@ -38,6 +41,7 @@ def main() -> None:
     ap.add_argument("--sampling", choices=("per", "uniform"), default="per")
     ap.add_argument("--precision", choices=("bf16", "fp32"), default=None, help="default: the run's")
     ap.add_argument("--every", type=int, default=500)
+    ap.add_argument("--override", action="append", default=[], help="KEY=VALUE on the run's config (repeatable)")
     a = ap.parse_args()
     torch.set_num_threads(1)
     ckpt = load_checkpoint(resolve_checkpoint_path(a.run, prefer=("last.pt",)))
@@ -46,6 +50,11 @@ def main() -> None:
     cfg = OmegaConf.create(ckpt["cfg"])
     if a.precision:
         cfg.optim.precision = a.precision
+    for item in a.override:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--override {item!r}: expected KEY=VALUE")
+        OmegaConf.update(cfg, key, yaml.safe_load(value), force_add=True)
     agent = make_agent(cfg, Bounded(-1.0, 1.0, shape=(2,)))
     agent.loss_module.load_state_dict(ckpt["state"]["loss"])
     load_optimizer_state(agent, ckpt["state"]["optim"])
@@ -70,7 +79,7 @@ def main() -> None:
 
     torch.manual_seed(0)
     res = {"run": a.run, "frames": int(ckpt["frames"]), "sampling": a.sampling, "precision": agent.precision,
-           "trace": []}
+           "overrides": a.override, "trace": []}
     for u in range(a.updates + 1):
         if u % a.every == 0:
             row = {"update": u, **stats()}
