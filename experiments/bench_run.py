@@ -65,7 +65,7 @@ def main():
                     raise SystemExit(f"{name} run failed (rc={p.returncode}); see {out / name}.log")
                 print(f"{name}: done in {wall[name]:.0f} s", flush=True)
         time.sleep(2)
-    res = {"agent": args.agent, "scenario": args.scenario, "seed": args.seed, "baseline": args.baseline}
+    res = {"agent": args.agent, "scenario": args.scenario, "seed": args.seed, "baseline_overrides": args.baseline}
     for name in runs:
         s = json.loads((out / name / "summary.json").read_text())
         res[name] = {"process_wall_s": round(wall[name], 1), "wall_time_s": round(s["wall_time_s"], 1),

@@ -46,7 +46,7 @@ def q_values(loss, obs: torch.Tensor, actions: torch.Tensor, pairs: bool = False
     """Q(s, a) for every (state, action) pair: obs [S, D], actions [A, 2] -> [S, A] (``pairs``: row i with
     action i, [S] -> [S, 1]). DDPG: the critic; PDDRL: the categorical critic's mean sum_j z_j p_j; SAC / PDSRL:
     the min over the twin critics (of the quantiles' mean, or the Gaussian's mean), what their actor maximises."""
-    S, A = (obs.shape[0], 1) if pairs else (obs.shape[0], actions.shape[0])
+    S, A = obs.shape[0], 1 if pairs else actions.shape[0]
     if pairs:
         td = TensorDict({"observation": obs, "action": actions}, [S])
     else:

@@ -48,6 +48,8 @@ def main() -> None:
     if ckpt.get("replay") is None:
         raise SystemExit(f"{ckpt['path']} holds no replay buffer (checkpoint.save_replay=false?)")
     cfg = OmegaConf.create(ckpt["cfg"])
+    if a.sampling == "per" and not cfg.replay.prioritized:
+        raise SystemExit(f"--sampling per: run {a.run} uses a uniform replay")
     if a.precision:
         cfg.optim.precision = a.precision
     for item in a.override:
@@ -64,8 +66,6 @@ def main() -> None:
     g = torch.Generator().manual_seed(1)
     probe = rb._storage[torch.randint(0, n, (4096,), generator=g)]
     dist, term = probe["observation"][:, 24], probe["next", "terminated"].squeeze(-1)
-    if a.sampling == "per" and not cfg.replay.prioritized:
-        raise SystemExit(f"--sampling per: run {a.run} uses a uniform replay")
 
     def stats() -> dict:
         with torch.no_grad():

@@ -202,7 +202,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
                 target_min=str(_get(a, "target_min", "elementwise")),
                 tau_b=float(_get(a, "tau_b", 0.005)),
                 bound_xi=float(_get(a, "bound_xi", 3.0)),
-                target_clip=None if _get(a, "target_clip") is None else tuple(_get(a, "target_clip")),
+                target_clip=_get(a, "target_clip"),  # [lo, hi] or None; DSACLoss validates it
                 **sac_kwargs,
             )
         groups = {"actor": loss.actor_network_params, "critic": loss.qvalue_network_params}
