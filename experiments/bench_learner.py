@@ -2,11 +2,11 @@
 plain-torch SAC update run under the same setting.
 
 Usage: python experiments/bench_learner.py [--quick] [--batch 256] [--devices cpu1,cpu2,cuda]
-                                           [--settings fp32_eager,bf16_eager,bf16_kernels,bf16_kernels_fused,bf16_update]
+                                           [--settings fp32_eager,fp32_kernels_fused,bf16_eager,bf16_kernels,bf16_kernels_fused,bf16_update]
                                            [--compile-probe]
 
 Settings (``optim.precision`` / ``optim.compile`` / ``optim.fused``, nav.agents): fp32_eager (the old default,
-foreach Adam), bf16_eager, bf16_kernels (the previous default), bf16_kernels_fused (the default on a CPU with AMX /
+foreach Adam), fp32_kernels_fused (the default on a CPU without AMX / AVX512-BF16), bf16_eager, bf16_kernels (the previous default), bf16_kernels_fused (the default on a CPU with AMX /
 AVX512-BF16: ``compile: auto`` = kernels, ``fused: auto`` = fused Adam), bf16_update (the whole update compiled,
 two fullgraph graphs; foreach Adam, as fused Adam does not trace). For each device (CPU with 1 and 2 intra-op threads; CUDA when present)
 it times ``nav.agents.update`` for ddpg, sac, pddrl, pdsrl (paper-size nets, 3 x 256, synthetic n-step batches)
@@ -187,6 +187,7 @@ def best_rate(fns: dict, n: int, repeats: int, device) -> tuple[dict, list[dict]
 ALGOS = ("ddpg", "sac", "pddrl", "pdsrl")
 SETTINGS = {  # name: (optim.precision, optim.compile, optim.fused, optim.cudagraphs)
     "fp32_eager": ("fp32", False, False, False),  # the old default: the baseline of every speed-up
+    "fp32_kernels_fused": ("fp32", "kernels", True, False),  # the default on a CPU without AMX / AVX512-BF16
     "bf16_eager": ("bf16", False, False, False),
     "bf16_kernels": ("bf16", "kernels", False, False),  # the default of the previous commit
     "bf16_kernels_fused": ("bf16", "kernels", True, False),  # the default here (precision / compile / fused: auto)

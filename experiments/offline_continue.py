@@ -31,7 +31,7 @@ from experiments.ddpg_q_landscape import q_values  # noqa: E402
 from experiments.value_front import BINS  # noqa: E402
 from nav.agents import load_optimizer_state, make_agent, update  # noqa: E402
 from nav.checkpoint import load_checkpoint, resolve_checkpoint_path  # noqa: E402
-from nav.replay import make_replay_buffer  # noqa: E402
+from nav.replay import load_replay_state, make_replay_buffer  # noqa: E402
 
 
 def main() -> None:
@@ -61,7 +61,7 @@ def main() -> None:
     agent.loss_module.load_state_dict(ckpt["state"]["loss"])
     load_optimizer_state(agent, ckpt["state"]["optim"])
     rb = make_replay_buffer(cfg.replay, batch_size=int(cfg.optim.batch_size), device="cpu")
-    rb.load_state_dict(ckpt["replay"])
+    load_replay_state(rb, ckpt["replay"], int(cfg.replay.size))
     n, B = len(rb), int(cfg.optim.batch_size)
     g = torch.Generator().manual_seed(1)
     probe = rb._storage[torch.randint(0, n, (4096,), generator=g)]

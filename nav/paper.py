@@ -224,7 +224,9 @@ class Jobs:
 
 
 def train_all(cells, out: Path, *, jobs: int, threads, deadline: float | None, quick: bool, train_args,
-              retry_crashed: bool) -> dict[str, list[Cell]]:
+              retry_crashed: bool, evals=()) -> dict[str, list[Cell]]:
+    """Train ``cells``, ``jobs`` at a time. A run that finishes has its evaluations in ``evals`` (those that need
+    its model: Table II) run at once: its model lives only in this sweep directory, which a later machine lacks."""
     states = {c: run_state(c.run_dir(out), retry_crashed) for c in cells}
     todo = [c for c in cells if states[c] in ("new", "resume")]  # "running": another sweep has it
     done0 = sum(s == "done" for s in states.values())
@@ -255,10 +257,12 @@ def train_all(cells, out: Path, *, jobs: int, threads, deadline: float | None, q
                            f"seed{cell.seed}")
             for cell in pool.poll():
                 kind = next(k for k, v in pool.finished.items() if cell in v)
+                tqdm.write(f"[nav.paper] {kind:<11} {cell.approach}/{cell.scenario}/seed{cell.seed}")
                 if kind == "done":
                     bar.update(1)
                     spf = seconds_per_frame(out)
-                tqdm.write(f"[nav.paper] {kind:<11} {cell.approach}/{cell.scenario}/seed{cell.seed}")
+                    pool.finished.setdefault("eval_failed", []).extend(
+                        evaluate_all([e for e in evals if e[2] == cell.run_dir(out)], 1))
             bar.set_postfix(running=len(pool.running), queued=len(todo), eta_h=f"{eta() / 3600:.1f}", refresh=False)
             if time.time() - last_draw >= redraw_s:
                 bar.refresh()
@@ -333,6 +337,49 @@ def export_results(out: Path, results: Path, python=sys.executable) -> int:
     return n
 
 
+def adopt_results(out: Path, results: Path) -> int:
+    """A new machine has no sweep directory, but the repository has ``results/``: copy each exported finished run
+    (and evaluation) back into ``out`` so it counts as done and is not trained again. Returns the runs adopted.
+    Their models stay where they were made (only seed 0's exported actor is committed), which is why the
+    evaluations that need a model (Table II) run in the invocation that finishes the training."""
+    n = 0
+    for summary in sorted((results / "train").glob("*/*/seed*/summary.json")):
+        run = out / "train" / summary.parent.relative_to(results / "train")
+        if not (run / "summary.json").is_file() and not is_locked(run):
+            shutil.copytree(summary.parent, run, dirs_exist_ok=True, ignore=shutil.ignore_patterns("export"))
+            n += 1
+    for summary in sorted((results / "eval").glob("*/*/*/summary.json")):
+        ev = out / "eval" / summary.parent.relative_to(results / "eval")
+        if not (ev / "summary.json").is_file():
+            shutil.copytree(summary.parent, ev, dirs_exist_ok=True)
+    return n
+
+
+def restore_stash(cells, out: Path, stash: Path) -> list[Cell]:
+    """Runs packed by an earlier machine (``nav.stash``) that this one lacks, unpacked into ``out``."""
+    from nav.stash import restore_run, stash_dir
+
+    return [c for c in cells if restore_run(stash_dir(stash, c.run_dir(out), out), c.run_dir(out))]
+
+
+def update_stash(cells, out: Path, stash: Path) -> tuple[int, int]:
+    """Pack every run that stopped with a checkpoint; drop the packs of runs that have finished since.
+    Returns (runs packed, bytes)."""
+    from nav.stash import stash_dir, stash_run
+
+    packed = size = 0
+    for c in cells:
+        run = c.run_dir(out)
+        dst = stash_dir(stash, run, out)
+        state = run_state(run)
+        if state == "done" and dst.exists():
+            shutil.rmtree(dst)
+        elif state == "resume":
+            size += stash_run(run, dst)
+            packed += 1
+    return packed, size
+
+
 def _raise_interrupt(signum, frame):
     raise KeyboardInterrupt
 
@@ -353,6 +400,9 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-train", action="store_true", help="only evaluate, export and report")
     ap.add_argument("--retry-crashed", action="store_true", help="run again the runs that left crashed.json")
     ap.add_argument("--train-arg", action="append", default=[], help="extra Hydra override for every training run")
+    ap.add_argument("--stash", default=None,
+                    help="pack runs stopped mid-way here at the end, restore them from here at the start (nav/stash.py):"
+                         " a directory in the repository carries them to the next machine")
     args = ap.parse_args(argv)
     out, results = Path(args.out), Path(args.results)
     deadline = time.time() + 3600 * args.budget_hours if args.budget_hours else None
@@ -363,6 +413,11 @@ def main(argv=None) -> int:
         print(f"# train: {len(cells)} run(s)")
         for c in cells:
             st = run_state(c.run_dir(out), args.retry_crashed)
+            rel = c.run_dir(out).relative_to(out / "train")
+            if st == "new" and (results / "train" / rel / "summary.json").is_file():
+                st = "done"  # adopted from the results when the sweep runs
+            elif st == "new" and args.stash and (Path(args.stash) / rel / "last.pt.xz").is_file():
+                st = "resume"  # restored from the stash when the sweep runs
             cmd = train_command(c, out, resume=st == "resume", threads=threads, quick=args.quick,
                                 train_args=args.train_arg)
             print(f"[{st}] {shlex.join(cmd)}")
@@ -371,18 +426,27 @@ def main(argv=None) -> int:
             print(f"[{'done' if (ev / 'summary.json').is_file() else 'todo'}] {shlex.join(cmd)}")
         print(f"# report: {sys.executable} -m nav.report {results} --out {results / 'report'}")
         return 0
+    adopted = adopt_results(out, results) if results.is_dir() else 0
+    restored = restore_stash(cells, out, Path(args.stash)) if args.stash else []
+    if adopted or restored:
+        print(f"[nav.paper] {adopted} finished run(s) taken from {results}, {len(restored)} stopped run(s) restored "
+              f"from {args.stash}: " + ", ".join(f"{c.approach}/{c.scenario}/seed{c.seed}" for c in restored))
     finished = {"done": [], "crashed": [], "interrupted": [], "not_started": [], "crashed_before": []}
     # SIGTERM (a scheduler, a session's end) stops the sweep like Ctrl-C: every run checkpoints before it exits
     signal.signal(signal.SIGTERM, _raise_interrupt)
     if not args.skip_train:
         finished = train_all(cells, out, jobs=args.jobs, threads=threads, deadline=deadline, quick=args.quick,
-                             train_args=args.train_arg, retry_crashed=args.retry_crashed)
+                             train_args=args.train_arg, retry_crashed=args.retry_crashed, evals=evals)
     stopped = bool(finished.get("stopped_by_signal")) or (deadline is not None and time.time() >= deadline)
-    failed = [] if stopped else evaluate_all(evals, args.jobs)  # stopping: export what finished, start nothing new
+    # the evaluations of the runs that finished ran with them; stopping: export what finished, start nothing new
+    failed = finished.get("eval_failed", []) + ([] if stopped else evaluate_all(evals, args.jobs))
     n = export_results(out, results)
     # nothing finished yet (a first sweep stopped by its budget): no results, so no report, and not an error
     rep = (subprocess.call([sys.executable, "-m", "nav.report", str(results), "--out", str(results / "report")])
            if results.is_dir() else None)
+    if args.stash:
+        packed, size = update_stash(cells, out, Path(args.stash))
+        print(f"[nav.paper] {packed} stopped run(s) packed into {args.stash} ({size / 1e6:.1f} MB)")
     states = [run_state(c.run_dir(out)) for c in cells]  # the runs' state on disk now (--skip-train trains none)
     print(f"[nav.paper] {states.count('done')}/{len(cells)} training runs done ({len(finished['done'])} this time); "
           f"{states.count('resume')} stopped with checkpoints, {states.count('new')} not started, "

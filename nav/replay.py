@@ -14,6 +14,9 @@ transform, one reshape later).
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
+import torch
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from torchrl.data import (
@@ -23,6 +26,16 @@ from torchrl.data import (
 )
 
 from nav.losses.nstep import NStepTransform
+
+#: What a transition keeps in the replay: the keys the losses read (every loss's ``in_keys`` is a subset,
+#: tests/test_replay.py) plus the n-step horizon k, and the "index" torchrl writes on ``extend``. The env's other
+#: outputs (lidar, which is the observation's first 24 entries again, pose, target, outcome, episode_reward, the
+#: policy's loc/scale, ...) feed episode statistics and evaluation, never an update; storing them took 29 keys and
+#: ~620 B a row against ~240 B, and made each checkpoint 60 MB whatever the fill.
+REPLAY_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
+               ("next", "terminated"), "steps_to_next_obs", "index")
+#: the same keys as ``TensorDict.state_dict`` flattens them ("next.observation")
+_FLAT_KEYS = frozenset(k if isinstance(k, str) else ".".join(k) for k in REPLAY_KEYS)
 
 
 def validate_replay_cfg(cfg: DictConfig) -> None:
@@ -92,9 +105,49 @@ class NStepWriter:
             data = self.transform.inv(data)
             if data is None:  # first batch shorter than n: everything is held back
                 return 0
-        flat = data.reshape(-1)
-        for key in ("collector", "_ou_prev_noise", "_ou_steps", ("next", "_ou_prev_noise"), ("next", "_ou_steps")):
-            if key in flat.keys(include_nested=True):
-                flat = flat.exclude(key)
+        flat = data.reshape(-1).select(*REPLAY_KEYS, strict=False)
         self.rb.extend(flat)
         return flat.numel()
+
+
+def replay_state(rb) -> dict:
+    """``rb.state_dict()`` for a checkpoint, holding only the rows written so far and only ``REPLAY_KEYS``.
+
+    Why not the state as is: a ``LazyTensorStorage`` allocates all ``replay.size`` rows at its first write, and its
+    state dict holds them all, written or not (a 6 000-transition replay saved 100 000 rows). The rows are cloned:
+    ``torch.save`` of a slice would write the whole underlying tensor. ``load_replay_state`` undoes it.
+    """
+    return pack_replay_state(rb.state_dict())
+
+
+def pack_replay_state(sd: dict) -> dict:
+    """``replay_state`` of a state dict (an older checkpoint's full one included)."""
+    st = dict(sd["_storage"])
+    n = int(st["_len"])
+    st["_storage"] = _rows(st["_storage"], lambda v: v[:n].clone(), n)
+    return {**sd, "_storage": st}
+
+
+def _rows(flat, fn, rows: int) -> OrderedDict:
+    """``fn`` applied to each ``REPLAY_KEYS`` tensor of a ``TensorDict.state_dict()``, keeping its ``_metadata``
+    (the batch size of the root and of "next", which ``TensorDict.load_state_dict`` needs) set to ``rows``."""
+    out = OrderedDict((k, fn(v)) for k, v in flat.items() if k in _FLAT_KEYS)
+    meta = getattr(flat, "_metadata", None) or {}
+    prefixes = {""} | {k.rsplit(".", 1)[0] for k in out if "." in k}
+    out._metadata = OrderedDict((k, {**m, "batch_size": torch.Size([rows, *m["batch_size"][1:]])})
+                                for k, m in meta.items() if k in prefixes)
+    return out
+
+
+def load_replay_state(rb, state: dict, capacity: int) -> None:
+    """Load a ``replay_state`` (or a full ``rb.state_dict()`` of an older checkpoint, whose extra keys are dropped)
+    into ``rb``: the rows are padded back to ``capacity`` so the writer's cursor and the sampler's trees (saved
+    as they were) index the same rows as before. Padding rows are never sampled (they lie beyond ``_len``)."""
+    st = dict(state["_storage"])
+    flat = st["_storage"]
+    if flat:
+        n = next(iter(flat.values())).shape[0]
+        if n > capacity:
+            raise ValueError(f"the saved replay holds {n} rows, more than replay.size={capacity}")
+        st["_storage"] = _rows(flat, lambda v: torch.cat([v, v.new_zeros((capacity - n, *v.shape[1:]))]), capacity)
+    rb.load_state_dict({**state, "_storage": st})

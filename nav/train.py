@@ -48,7 +48,14 @@ from nav.checkpoint import (
 from nav.cli import pop_debug_flag, user_errors
 from nav.envs.sim import AFTER_GOAL
 from nav.logging import MetricsCSV, make_logger
-from nav.replay import NStepWriter, anneal_beta, make_replay_buffer, validate_replay_cfg
+from nav.replay import (
+    NStepWriter,
+    anneal_beta,
+    load_replay_state,
+    make_replay_buffer,
+    replay_state,
+    validate_replay_cfg,
+)
 from nav.resources import config_dir
 
 
@@ -351,7 +358,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
             raise CheckpointError(f"checkpoint {ckpt['path']} does not fit agent {cfg.agent.name} as configured "
                                   f"now: {e}") from e
         if ckpt.get("replay") is not None:
-            rb.load_state_dict(ckpt["replay"])
+            load_replay_state(rb, ckpt["replay"], int(cfg.replay.size))
         stats.load_state_dict(ckpt["episodes"])
         frames, updates = int(ckpt["frames"]), int(ckpt["updates"])
         last_eval = ckpt.get("last_eval")
@@ -377,7 +384,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
                 "state": {"loss": agent.loss_module.state_dict(),
                           "optim": {k: o.state_dict() for k, o in agent.optimizers.items()}},
                 "rng": rng_state(), "episodes": stats.state_dict(), "last_eval": last_eval,
-                "replay": rb.state_dict() if with_replay else None,
+                "replay": replay_state(rb) if with_replay else None,
             },
             run_dir / "checkpoints" / name,
         )

@@ -37,32 +37,48 @@ def _args(out, *extra):
             *[f"--train-arg={a}" for a in train], *extra]
 
 
-def test_sweep_stops_at_budget_resumes_and_skips_done(tmp_path, monkeypatch):
+def test_sweep_stops_at_budget_resumes_on_another_machine_and_skips_done(tmp_path, monkeypatch):
+    """The sweep directory is deleted between invocations, as a new machine would lose it: the stopped run comes
+    back from --stash and resumes, and a finished run comes back from the results and is not trained again."""
+    import shutil
+
     monkeypatch.setattr(paper, "START_MARGIN_S", 0.0)
-    run = tmp_path / "sweep" / "train" / "ddpg" / "s1" / "seed0"
-    # 1. a budget far shorter than the run: it is stopped by SIGTERM and leaves a resumable checkpoint
+    sweep, stash = tmp_path / "sweep", tmp_path / "inflight"
+    run = sweep / "train" / "ddpg" / "s1" / "seed0"
+    # 1. a budget far shorter than the run: it is stopped by SIGTERM and leaves a resumable checkpoint, packed
     # nothing has finished, so there are no results and no report yet: that is not a failure
-    assert paper.main(_args(tmp_path, "--train-arg=collector.total_frames=200000", "--budget-hours", str(25 / 3600))) == 0
+    assert paper.main(_args(tmp_path, "--train-arg=collector.total_frames=200000", "--budget-hours", str(25 / 3600),
+                            "--stash", str(stash))) == 0
     assert paper.run_state(run) == "resume", (run / "train.log").read_text()[-3000:]
     assert not (tmp_path / "results" / "report").exists()
     stopped_at = load_checkpoint(run / "checkpoints" / "last.pt")["frames"]
     assert stopped_at > 0
-    # 2. no budget: the run resumes from its checkpoint to the end, then evaluations, export and report follow
-    assert paper.main(_args(tmp_path, "--train-arg=collector.total_frames=" + str(stopped_at + 400))) == 0
+    packed = stash / "ddpg" / "s1" / "seed0"
+    assert (packed / "last.pt.xz").is_file() and (packed / "metrics.csv").is_file()
+    assert not (packed / "checkpoints").exists()
+    # 2. a new machine (no sweep dir), no budget: the run is restored, resumes from its checkpoint to the end, then
+    # evaluations, export and report follow, and the finished run's pack is dropped
+    shutil.rmtree(sweep)
+    assert paper.main(_args(tmp_path, "--train-arg=collector.total_frames=" + str(stopped_at + 400),
+                            "--stash", str(stash))) == 0
     assert paper.run_state(run) == "done"
     assert "resume=" in (run / "train.log").read_text()
+    assert not packed.exists()
     res = tmp_path / "results"
     summary = json.loads((res / "train" / "ddpg" / "s1" / "seed0" / "summary.json").read_text())
     assert summary["frames"] == stopped_at + 400
+    rows = (res / "train" / "ddpg" / "s1" / "seed0" / "metrics.csv").read_text().splitlines()[1:]
+    assert int(float(rows[0].split(",")[0])) < stopped_at  # the metrics before the stop came back with the run
     for f in ("metrics.csv", "config.yaml", "eval_final/trials.csv", "export/actor.ts"):
         assert (res / "train" / "ddpg" / "s1" / "seed0" / f).is_file(), f
     assert not list(res.rglob("*.pt")), "no checkpoints or replay in the results"
     assert (res / "eval" / "bba" / "extra" / "seed0" / "summary.json").is_file()
     assert (res / "report" / "table1.md").is_file()
-    # 3. again: everything is done, nothing is trained
-    mtime = (run / "summary.json").stat().st_mtime
-    assert paper.main(_args(tmp_path)) == 0
-    assert (run / "summary.json").stat().st_mtime == mtime
+    # 3. again on yet another machine: everything is done (taken from the results), nothing is trained
+    shutil.rmtree(sweep)
+    assert paper.main(_args(tmp_path, "--stash", str(stash))) == 0
+    assert paper.run_state(run) == "done" and not (run / "train.log").exists()
+    assert json.loads((run / "summary.json").read_text())["frames"] == stopped_at + 400
 
 
 def test_crashed_run_is_recorded_not_retried(tmp_path):
@@ -82,7 +98,7 @@ def test_dry_run_commands_compose_with_the_configs(tmp_path, capsys):
     from nav.evaluate import CONFIG_FILE
     from nav.resources import config_dir
 
-    assert paper.main(["--dry-run", "--out", str(tmp_path)]) == 0
+    assert paper.main(["--dry-run", "--out", str(tmp_path), "--results", str(tmp_path / "results")]) == 0
     lines = capsys.readouterr().out.splitlines()
     train = [ln for ln in lines if " nav.train " in ln]
     evals = [ln for ln in lines if " nav.evaluate " in ln]
@@ -100,3 +116,30 @@ def test_dry_run_commands_compose_with_the_configs(tmp_path, capsys):
     for cmd, _, _ in paper.eval_steps(tmp_path, ["sac_p"], [0], ["s3"]):
         for a in cmd[3:]:
             assert OmegaConf.select(base, a.split("=", 1)[0], default="MISSING") != "MISSING", a
+
+
+def test_a_finished_run_is_evaluated_at_once_even_when_the_budget_stops_the_sweep(tmp_path, monkeypatch):
+    """Table II needs the S3 model, which only the sweep directory holds (a later machine lacks it): the run's
+    evaluations run when it finishes, not at the end, which a budget stop skips."""
+    import sys
+
+    out = tmp_path / "sweep"
+    fast, slow = paper.Cell("pdsrl_p", "s3", 0), paper.Cell("pddrl_p", "s3", 0)
+
+    def fake_train(cell, out, **kw):  # the fast run finishes at once, the slow one outlives the budget
+        run = cell.run_dir(out)
+        code = (f"import pathlib, time; pathlib.Path({str(run / 'summary.json')!r}).write_text('{{}}')"
+                if cell == fast else "import time; time.sleep(60)")
+        return [sys.executable, "-c", code]
+
+    calls = []
+    monkeypatch.setattr(paper, "train_command", fake_train)
+    monkeypatch.setattr(paper, "evaluate_all", lambda steps, jobs: calls.append([s[1].name for s in steps]) or [])
+    monkeypatch.setattr(paper, "START_MARGIN_S", 0.0)
+    evals = paper.eval_steps(out, ["pdsrl_p", "pddrl_p"], [0], ["s3"])
+    import time
+
+    finished = paper.train_all([fast, slow], out, jobs=2, threads=1, deadline=time.time() + 8, quick=False,
+                               train_args=(), retry_crashed=False, evals=evals)
+    assert finished["done"] == [fast] and finished["interrupted"] == [slow]
+    assert calls == [["seed0_t3", "seed0_t25"]]  # the fast run's two Table II evaluations, nothing of the slow one

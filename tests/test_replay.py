@@ -111,3 +111,100 @@ def test_nstep_stops_at_episode_end():
     assert data["next", "reward"][row].item() == pytest.approx(3 + 0.5 * 4)
     assert data["steps_to_next_obs"][row].item() == 2
     assert bool(data["next", "terminated"][row])
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "sac", "pddrl", "pdsrl"])
+def test_every_loss_reads_only_what_the_replay_stores(algo):
+    """The writer drops every key outside REPLAY_KEYS: a loss that read one of them would find it missing."""
+    from torchrl.data import Bounded
+
+    from nav.agents import make_agent
+    from nav.replay import REPLAY_KEYS
+    from tests.agent_cfg import load_cfg
+
+    loss = make_agent(load_cfg(algo), Bounded(-1.0, 1.0, shape=(2,))).loss_module
+    # written on the sampled batch, not read from storage: PER's importance weight; DDPG's next action (its target
+    # actor computes it, torchrl lists it among DDPGLoss.in_keys)
+    not_stored = {"priority_weight", ("next", "action")}
+    missing = set(loss.in_keys) - set(REPLAY_KEYS) - not_stored
+    assert not missing, f"{algo} reads {missing}, which the replay does not store"
+
+
+def test_writer_stores_only_the_replay_keys():
+    rb = make_replay_buffer(replay_cfg(size=100), batch_size=4)
+    data = rollout(2, 5)
+    data["lidar"] = torch.zeros(2, 5, 24)
+    data["next", "pose"] = torch.zeros(2, 5, 3)
+    NStepWriter(rb, 1, 0.99).extend(data)
+    stored = set(rb[:4].keys(include_nested=True, leaves_only=True))
+    assert "lidar" not in stored and ("next", "pose") not in stored
+    assert {"observation", ("next", "observation"), ("next", "reward"), ("next", "terminated")} <= stored
+
+
+def per_with_rows(n=300, capacity=1000):
+    """A PER buffer with n written rows (of capacity), some of whose priorities the learner has updated."""
+    rb = make_replay_buffer(replay_cfg(size=capacity, prioritized=True), batch_size=32)
+    w = NStepWriter(rb, 3, 0.9)
+    for t0 in range(0, n // 2 + 3, 10):
+        w.extend(rollout(2, 10, t0=t0))
+    s = rb.sample()
+    s["td_error"] = torch.rand(32) * 5
+    rb.update_tensordict_priority(s)
+    return rb
+
+
+def test_replay_state_round_trip_samples_the_same_batches(tmp_path):
+    """A checkpoint holds only the written rows (a LazyTensorStorage state holds all `size` rows); loading pads
+    them back, so the resumed buffer has the same length, rows, priorities, cursor and draws."""
+    import io
+
+    from nav.replay import load_replay_state, replay_state
+
+    torch.manual_seed(0)
+    rb = per_with_rows()
+    n = len(rb)
+    state = replay_state(rb)
+    assert {v.shape[0] for v in state["_storage"]["_storage"].values()} == {n}  # n = 302 of 1000 rows
+    assert {v.shape[0] for v in rb.state_dict()["_storage"]["_storage"].values()} == {1000}
+    saved = io.BytesIO()
+    torch.save(state, saved)
+    saved.seek(0)
+    rb2 = make_replay_buffer(replay_cfg(size=1000, prioritized=True), batch_size=32)
+    load_replay_state(rb2, torch.load(saved, weights_only=False), capacity=1000)
+    assert len(rb2) == n
+    assert (rb2[:n] == rb[:n]).all()
+    import numpy as np  # torchrl's prioritized sampler draws with numpy's global RNG
+
+    torch.manual_seed(1), np.random.seed(1)
+    a = rb.sample()
+    torch.manual_seed(1), np.random.seed(1)
+    b = rb2.sample()
+    assert torch.equal(a["index"], b["index"]) and torch.allclose(a["priority_weight"], b["priority_weight"])
+    # the next write lands on the same row in both
+    more = rollout(1, 4, t0=500).reshape(-1)
+    assert torch.equal(rb.extend(more.clone()), rb2.extend(more.clone()))
+
+
+def test_an_older_full_replay_state_loads_without_its_extra_keys():
+    """Checkpoints written before the writer trimmed its keys (29 keys, all rows) resume into the trimmed layout,
+    so the next extend (trimmed keys only) fits the storage."""
+    from nav.replay import load_replay_state
+
+    rb = make_replay_buffer(replay_cfg(size=200), batch_size=4)
+    data = rollout(2, 20)
+    data["lidar"] = torch.ones(2, 20, 24)
+    rb.extend(data.reshape(-1))  # the old writer: everything the env returned
+    rb2 = make_replay_buffer(replay_cfg(size=200), batch_size=4)
+    load_replay_state(rb2, rb.state_dict(), capacity=200)
+    assert len(rb2) == 40 and "lidar" not in rb2[:2].keys()
+    NStepWriter(rb2, 1, 0.9).extend(rollout(2, 5))
+    assert len(rb2) == 50
+
+
+def test_a_replay_larger_than_the_buffer_is_refused():
+    from nav.replay import load_replay_state, replay_state
+
+    rb = per_with_rows(n=300, capacity=1000)
+    with pytest.raises(ValueError, match="replay.size=100"):
+        load_replay_state(make_replay_buffer(replay_cfg(size=100, prioritized=True), batch_size=4),
+                          replay_state(rb), capacity=100)
