@@ -11,8 +11,9 @@ last one stopped:
 1. **train** each cell (approach x scenario x seed) into ``<out>/train/<approach>/<scenario>/seed<k>/``: skipped
    when its ``summary.json`` exists (training's own final evaluation, the paper's 100 trials with its simulator
    noise, is the Table I evaluation), resumed with ``resume=`` when ``checkpoints/last.pt`` exists, else started.
-   Order: seed 0 of every cell first, and within a seed the paper's headline approaches first (PDSRL-P, PDDRL-P,
-   PDSRL, PDDRL, then DDPG-P, SAC-P, DDPG, SAC); S1 before S2-S4. A run that crashes leaves ``crashed.json``
+   Order: seed 0 of every cell first, then seeds 1, 2 of the four P-variants, then seeds 1, 2 of the rest; within a
+   seed the paper's headline approaches first (PDSRL-P, PDDRL-P, PDSRL, PDDRL, then DDPG-P, SAC-P, DDPG, SAC); S1
+   before S2-S4. A run that crashes leaves ``crashed.json``
    (exit code, log tail) and is not retried unless ``--retry-crashed``.
 2. **evaluate**: the S3 models on ``extra`` (Table II: 3 trials per target as the paper, and 25) and the BBA on
    every scenario, into ``<out>/eval/<approach>/<scenario>/seed<k>[_t<trials>]/``; skipped when done.
@@ -79,11 +80,18 @@ class Cell:
 
 
 def plan(approaches, scenarios, seeds) -> list[Cell]:
-    """Every cell in run order: seed, then approach (headline first), then scenario."""
+    """Every cell in run order: seed 0 of every cell, then the other seeds of the P-variants (the issue's minimum:
+    3 seeds of DDPG-P, SAC-P, PDDRL-P, PDSRL-P), then the other seeds of the rest; within each, seed, approach
+    (headline first), scenario."""
     a_rank = {a: i for i, a in enumerate(LEARNED)}
     s_rank = {s: i for i, s in enumerate(SCENARIOS)}
     cells = [Cell(a, s, int(k)) for a in approaches for s in scenarios for k in seeds]
-    return sorted(cells, key=lambda c: (c.seed, a_rank[c.approach], s_rank[c.scenario]))
+    first = min((int(k) for k in seeds), default=0)
+
+    def tier(c: Cell) -> int:
+        return 0 if c.seed == first else (1 if c.approach.endswith("_p") else 2)
+
+    return sorted(cells, key=lambda c: (tier(c), c.seed, a_rank[c.approach], s_rank[c.scenario]))
 
 
 def run_state(run: Path, retry_crashed: bool = False) -> str:

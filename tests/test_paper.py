@@ -18,6 +18,13 @@ def test_plan_runs_seed0_of_every_cell_first_headline_first():
         ("pdsrl_p", "s1"), ("pdsrl_p", "s2"), ("ddpg", "s1"), ("ddpg", "s2"), ("sac", "s1"), ("sac", "s2")]
 
 
+def test_plan_runs_the_p_variants_other_seeds_before_the_rest():
+    """The issue's minimum is seed 0 everywhere and 3 seeds of the P-variants: those come before sac seed 1."""
+    cells = paper.plan(["sac", "sac_p"], ["s2"], [0, 1, 2])
+    assert [(c.approach, c.seed) for c in cells] == [
+        ("sac_p", 0), ("sac", 0), ("sac_p", 1), ("sac_p", 2), ("sac", 1), ("sac", 2)]
+
+
 def test_run_state(tmp_path):
     run = tmp_path / "r"
     assert paper.run_state(run) == "new"
