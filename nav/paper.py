@@ -418,13 +418,15 @@ def main(argv=None) -> int:
     cells = plan(args.approaches, args.scenarios, args.seeds)
     evals = eval_steps(out, args.approaches, args.seeds, args.scenarios, quick=args.quick)
     if args.dry_run:
+        from nav.stash import PACKED, stash_dir
+
         print(f"# train: {len(cells)} run(s)")
         for c in cells:
             st = run_state(c.run_dir(out), args.retry_crashed)
             rel = c.run_dir(out).relative_to(out / "train")
             if st == "new" and (results / "train" / rel / "summary.json").is_file():
                 st = "done"  # adopted from the results when the sweep runs
-            elif st == "new" and args.stash and (Path(args.stash) / rel / "last.pt.xz").is_file():
+            elif st == "new" and args.stash and (stash_dir(Path(args.stash), c.run_dir(out), out) / PACKED).is_file():
                 st = "resume"  # restored from the stash when the sweep runs
             cmd = train_command(c, out, resume=st == "resume", threads=threads, quick=args.quick,
                                 train_args=args.train_arg)

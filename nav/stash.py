@@ -8,7 +8,8 @@ session and never finish. ``nav.paper --stash DIR`` closes that gap:
   ``DIR/<approach>/<scenario>/seed<k>/``: its small files (``.hydra/``, ``metrics.csv``, ``logs/``, the periodic
   evaluations, ``train.log``; no ``.rrd``) and ``last.pt.xz``, the checkpoint with its replay cut to the rows written
   and the keys the losses read (``nav.replay.pack_replay_state``), lzma-compressed. A full 100 000-row replay and
-  the PDSRL-P networks with their Adam state come to about 15 MB; the checkpoint in the run dir is 30-60 MB.
+  the PDSRL-P networks with their Adam state came to 22 MB (12 MB at 80 000 rows); the checkpoint in the run dir
+  is about 30 MB.
 * at the start, a run that is not in the sweep directory but is in ``DIR`` is restored there, and the sweep resumes
   it from the same frame, replay, optimiser state and RNG state as if the machine had not changed.
 * a run that has finished is removed from ``DIR`` (its results are exported by then).
