@@ -14,9 +14,13 @@ session and never finish. ``nav.paper --stash DIR`` closes that gap:
   it from the same frame, replay, optimiser state and RNG state as if the machine had not changed.
 * a run that has finished is removed from ``DIR`` (its results are exported by then).
 
-Why lzma: the replay's ``next.observation`` rows repeat its ``observation`` rows a few rows later, which a long
-match window finds (2.5x on a replay; zlib, what git would use, 1.2x). The checksummed checkpoint file is packed
-byte for byte, so ``nav.checkpoint.load_checkpoint`` still verifies the restored file.
+Why the next observations are stored as row references: each ``next.observation`` is some later row's
+``observation`` (s_{t+k} of the same robot) except at an episode's end, where it is the terminal observation. The
+pack stores, per row, the index of the ``observation`` row with the same bytes (-1 where none has) and only the
+missing rows (``dedup_next_observation``; about 1 % of rows): exact, and with no assumption about the writer's row
+layout. Measured on the S4 replay at 100 000 rows: the replay 17.0 -> 9.0 MB after lzma, the pack 21.6 -> 13.6 MB.
+Why lzma on top: the rest still repeats itself (2.5x on a replay; zlib, what git would use, 1.2x). The packed
+checkpoint carries its own checksum, and the restored one is checked again when written.
 """
 
 from __future__ import annotations
@@ -24,7 +28,10 @@ from __future__ import annotations
 import lzma
 import os
 import shutil
+from collections import OrderedDict
 from pathlib import Path
+
+import torch
 
 from nav.checkpoint import atomic_save, load_checkpoint
 from nav.replay import pack_replay_state
@@ -32,6 +39,48 @@ from nav.replay import pack_replay_state
 PACKED = "last.pt.xz"
 #: run-dir entries never packed: checkpoints (last.pt is packed separately), recordings, the lock, scratch
 SKIP = {"checkpoints", ".lock", "export.log"}
+#: the packed replay's keys that stand for ``next.observation``: a row reference per row and the unreferenced rows
+REF, MISSING = "next.observation@ref", "next.observation@missing"
+
+
+def _flat_storage(ckpt: dict):
+    replay = ckpt.get("replay") or {}
+    return (replay.get("_storage") or {}).get("_storage")
+
+
+def _with(flat, items) -> OrderedDict:
+    """``items`` as an OrderedDict that keeps ``flat``'s ``_metadata`` (``TensorDict.load_state_dict`` reads it)."""
+    out = OrderedDict(items)
+    out._metadata = getattr(flat, "_metadata", None)
+    return out
+
+
+def dedup_next_observation(ckpt: dict) -> dict:
+    """``ckpt`` with its replay's ``next.observation`` replaced by references to equal ``observation`` rows (see the
+    module docstring); ``restore_next_observation`` undoes it exactly. A checkpoint without a replay is returned."""
+    flat = _flat_storage(ckpt)
+    if not flat or "next.observation" not in flat:
+        return ckpt
+    obs, nxt = flat["observation"].contiguous().numpy(), flat["next.observation"].contiguous().numpy()
+    rows = {obs[i].tobytes(): i for i in range(len(obs) - 1, -1, -1)}  # the first row of equal bytes wins
+    ref = torch.tensor([rows.get(r.tobytes(), -1) for r in nxt], dtype=torch.int32)
+    items = [(k, v) for k, v in flat.items() if k != "next.observation"]
+    items += [(REF, ref), (MISSING, flat["next.observation"][ref < 0].clone())]
+    st = {**ckpt["replay"]["_storage"], "_storage": _with(flat, items)}
+    return {**ckpt, "replay": {**ckpt["replay"], "_storage": st}}
+
+
+def restore_next_observation(ckpt: dict) -> dict:
+    """Undo ``dedup_next_observation`` (a pack written without it is returned as it is)."""
+    flat = _flat_storage(ckpt)
+    if not flat or REF not in flat:
+        return ckpt
+    ref, obs = flat[REF].long(), flat["observation"]
+    nxt = obs[ref.clamp(min=0)].clone()
+    nxt[ref < 0] = flat[MISSING]
+    items = [(k, v) for k, v in flat.items() if k not in (REF, MISSING)] + [("next.observation", nxt)]
+    st = {**ckpt["replay"]["_storage"], "_storage": _with(flat, items)}
+    return {**ckpt, "replay": {**ckpt["replay"], "_storage": st}}
 
 
 def _copy_small(src: Path, dst: Path) -> None:
@@ -50,6 +99,7 @@ def stash_run(run: Path, dst: Path) -> int:
     ckpt.pop("path", None)
     if ckpt.get("replay") is not None:
         ckpt["replay"] = pack_replay_state(ckpt["replay"])  # a checkpoint from before the writer trimmed its keys
+    ckpt = dedup_next_observation(ckpt)
     new = dst.with_name(dst.name + ".new")
     shutil.rmtree(new, ignore_errors=True)
     new.mkdir(parents=True)
@@ -82,8 +132,9 @@ def restore_run(src: Path, run: Path) -> bool:
     tmp = last.with_name(".last.pt.restore")
     try:
         tmp.write_bytes(lzma.decompress((src / PACKED).read_bytes()))
-        load_checkpoint(tmp)  # CheckpointError (naming the file) if the pack is damaged
-        os.replace(tmp, last)
+        ckpt = load_checkpoint(tmp)  # CheckpointError (naming the file) if the pack is damaged
+        ckpt.pop("path", None)
+        atomic_save(restore_next_observation(ckpt), last)
     finally:
         tmp.unlink(missing_ok=True)
     return True

@@ -80,3 +80,40 @@ def test_a_second_stash_replaces_the_first(tmp_path):
     stash_run(run, packed)
     assert "200" in (packed / "metrics.csv").read_text()
     assert sorted(p.name for p in packed.parent.iterdir()) == ["run"]  # no .new / .old left behind
+
+
+def test_the_pack_stores_next_observations_as_references_and_restores_them_exactly(tmp_path):
+    """The packed replay keeps a row reference for every next observation that is some row's observation, and
+    the rows themselves only where none is (the n-step windows still open at the end of the data)."""
+    from nav.stash import MISSING, REF, dedup_next_observation, restore_next_observation
+
+    run, rb, _ = stopped_run(tmp_path, full_replay=False)
+    stash_run(run, tmp_path / "stash" / "run")
+    raw = lzma.decompress((tmp_path / "stash" / "run" / PACKED).read_bytes())
+    (tmp_path / "p.pt").write_bytes(raw)
+    flat = load_checkpoint(tmp_path / "p.pt")["replay"]["_storage"]["_storage"]
+    assert "next.observation" not in flat
+    ref, n = flat[REF], len(rb)
+    obs, nxt = rb[:n]["observation"], rb[:n]["next", "observation"]
+    hit = ref >= 0
+    assert 0.8 * n < int(hit.sum()) < n  # most rows referenced, a few (each robot's last windows) stored
+    assert torch.equal(obs[ref[hit].long()], nxt[hit]) and torch.equal(flat[MISSING], nxt[~hit])
+    # restoring is exact (the size it saves needs real observations: 26 floats a row against a 4-byte reference)
+    ck = load_checkpoint(run / "checkpoints" / "last.pt")
+    back = restore_next_observation(dedup_next_observation(ck))["replay"]["_storage"]["_storage"]
+    orig = ck["replay"]["_storage"]["_storage"]
+    assert set(back) == set(orig) and all(torch.equal(back[k], orig[k]) for k in orig)
+    assert back._metadata == orig._metadata
+
+
+def test_a_pack_from_before_the_references_still_restores(tmp_path):
+    """Packs committed by stop 7 hold the checkpoint file as it was (next.observation rows, no references)."""
+    run, rb, _ = stopped_run(tmp_path, full_replay=False)
+    packed = tmp_path / "stash" / "run"
+    stash_run(run, packed)
+    (packed / PACKED).write_bytes(lzma.compress((run / "checkpoints" / "last.pt").read_bytes()))
+    new = tmp_path / "machine2" / "run"
+    assert restore_run(packed, new)
+    flat = load_checkpoint(new / "checkpoints" / "last.pt")["replay"]["_storage"]["_storage"]
+    n = len(rb)
+    assert torch.equal(flat["next.observation"], rb[:n]["next", "observation"])
