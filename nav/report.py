@@ -92,7 +92,9 @@ def scenario_key(name) -> str | None:
 
 
 def find_evaluations(dirs) -> list[dict]:
-    """All summary.json under ``dirs`` as dicts (plus ``_dir``), deduplicated (newest wins)."""
+    """All summary.json under ``dirs`` as dicts (plus ``_dir``), one per (approach, scenario, train scenario, seed,
+    trials): a re-run with as many trials replaces the older (newest wins), one with another count does not (Table II
+    has the paper's 12 trials and 100 of the same policy side by side)."""
     found: dict[tuple, tuple[float, dict]] = {}
     for d in dirs:
         for p in sorted(pathlib.Path(d).rglob("summary.json")):
@@ -108,11 +110,22 @@ def find_evaluations(dirs) -> list[dict]:
             s["train_scenario"] = scenario_key(s.get("train_scenario"))
             s["seed"] = int(s.get("seed") or 0)
             s["_dir"] = str(p.parent)
-            key = (s["approach"], s["scenario"], s["train_scenario"], s["seed"])
+            key = (s["approach"], s["scenario"], s["train_scenario"], s["seed"], int(s.get("trials") or 0))
             mtime = p.stat().st_mtime
             if key not in found or mtime >= found[key][0]:
                 found[key] = (mtime, s)
     return [v[1] for v in found.values()]
+
+
+def one_per_seed(evals: list[dict]) -> list[dict]:
+    """One evaluation per (approach, scenario, train scenario, seed): the one with the most trials (a Table I cell is
+    the run's final 100-trial evaluation, not a shorter extra look at the same policy)."""
+    best: dict[tuple, dict] = {}
+    for s in evals:
+        key = (s["approach"], s["scenario"], s["train_scenario"], s["seed"])
+        if key not in best or int(s.get("trials") or 0) > int(best[key].get("trials") or 0):
+            best[key] = s
+    return list(best.values())
 
 
 def _is_table1(s: dict) -> bool:
@@ -324,7 +337,7 @@ def table1(evals: list[dict], crashed=()):
     table. ``crashed``: from ``crashed_without_evaluation``."""
     import pandas as pd
 
-    t1 = [s for s in evals if _is_table1(s)]
+    t1 = one_per_seed([s for s in evals if _is_table1(s)])
     scenarios = table1_scenarios(evals)
     scenarios += sorted({c["scenario"] for c in crashed} - set(scenarios))
     approaches = list(APPROACHES) + sorted({s["approach"] for s in [*t1, *crashed]} - set(APPROACHES))
@@ -413,10 +426,12 @@ def table2(evals: list[dict]):
     approaches += sorted({s["approach"] for s in t2} - set(approaches))
     rows = []
     for a in approaches:
-        cell = [s for s in t2 if s["approach"] == a]
-        st = cell_stats(cell)
-        paper = PAPER_TABLE2.get(a, (None, None))
-        rows.append({"approach": a, "trials_per_seed": cell[0].get("trials"), "paper_success": paper[0], "paper_crash": paper[1], **st})
+        # one row per trial count: the paper's 12 (3 per target) and the 100 of Table I's protocol
+        for n in sorted({int(s.get("trials") or 0) for s in t2 if s["approach"] == a}):
+            cell = [s for s in t2 if s["approach"] == a and int(s.get("trials") or 0) == n]
+            paper = PAPER_TABLE2.get(a, (None, None))
+            rows.append({"approach": a, "trials_per_seed": n, "paper_success": paper[0], "paper_crash": paper[1],
+                         **cell_stats(cell)})
     return pd.DataFrame(rows)
 
 
@@ -443,7 +458,7 @@ def transfer_table(evals: list[dict]):
     """One row per (train scenario, evaluation scenario, approach) of the ``_is_transfer`` evaluations."""
     import pandas as pd
 
-    t = [s for s in evals if _is_transfer(s)]
+    t = one_per_seed([s for s in evals if _is_transfer(s)])
     keys = sorted({(s["train_scenario"], s["scenario"], s["approach"]) for s in t},
                   key=lambda k: (k[0], k[1], *_approach_order(k[2])))
     rows = []
@@ -730,10 +745,11 @@ def make_report(dirs, out=None) -> dict:
             raise FileNotFoundError(f"sweep dir {d} does not exist")
     out = pathlib.Path(out) if out is not None else dirs[0] / "report"
     out.mkdir(parents=True, exist_ok=True)
-    evals = find_evaluations(dirs)
+    all_evals = find_evaluations(dirs)  # every trial count: Table II shows the paper's 12 and 100
+    evals = one_per_seed(all_evals)  # the rest: the evaluation with the most trials per seed
     crashed = crashed_without_evaluation(find_crashed(dirs), evals)
     runs = find_training_runs(dirs, evals)
-    if not evals and not crashed:
+    if not all_evals and not crashed:
         raise FileNotFoundError(f"no summary.json (nav.evaluate output) or crashed.json found under "
                                 f"{', '.join(map(str, dirs))}")
     written = {}
@@ -742,7 +758,7 @@ def make_report(dirs, out=None) -> dict:
     wide.rename(columns=LABELS).to_csv(out / "table1.csv")
     write_table1_md(out / "table1.md", detail, approaches, crashed)
     written.update(table1_md=out / "table1.md", table1_csv=out / "table1.csv")
-    t2 = table2(evals)
+    t2 = table2(all_evals)
     t2.to_csv(out / "table2.csv", index=False)
     write_table2_md(out / "table2.md", t2)
     written["table2_md"] = out / "table2.md"

@@ -16,7 +16,7 @@ CONFIGS = pathlib.Path(__file__).resolve().parent.parent / "configs"
 TARGETS = np.array([[-1.5, -1.5], [1.5, -1.5], [-1.5, 1.5], [1.5, 1.5]])
 
 
-def fake_eval(root, approach, scenario, seed, outcomes, train_scenario=None, run_dir=None):
+def fake_eval(root, approach, scenario, seed, outcomes, train_scenario=None, run_dir=None, name=None):
     """One evaluation dir with the given per-trial outcome codes (1 per target, 1 goal 2 collision 3 timeout)."""
     n = len(outcomes)
     ti = np.arange(n) % 4
@@ -36,7 +36,7 @@ def fake_eval(root, approach, scenario, seed, outcomes, train_scenario=None, run
 
     summary.update(approach=approach, agent=approach, scenario=scenario, seed=seed, train_scenario=train_scenario or scenario,
                    run_dir=str(run_dir) if run_dir else None)
-    return write_results(root / "eval" / approach / scenario / f"seed{seed}", trials, summary, poses, Sc)
+    return write_results(root / "eval" / approach / scenario / (name or f"seed{seed}"), trials, summary, poses, Sc)
 
 
 @pytest.fixture(scope="module")
@@ -60,6 +60,10 @@ def sweep(tmp_path_factory):
     fake_eval(root, "pddrl", "s1", 0, [1, 1, 1, 1])
     fake_eval(root, "pddrl", "s1", 1, [1, 1, 1, 1])
     fake_eval(root, "pdsrl_p", "extra", 0, [1, 1, 1, 2], train_scenario="s3")  # Table II: 75 / 25
+    # the same policy with another trial count: its own Table II row (the paper's 12 trials beside 100)
+    fake_eval(root, "pdsrl_p", "extra", 0, [1, 2, 2, 2, 1, 1, 1, 1], train_scenario="s3", name="seed0_t2")
+    # a shorter extra look at a Table I policy: the cell keeps the evaluation with the most trials (50 %)
+    fake_eval(root, "ddpg", "s1", 0, [2, 2], name="seed0_short")
     fake_eval(root, "pdsrl_p", "s2", 0, [1, 1, 1, 1], train_scenario="s1")  # cross-scenario: not in Table I
     # the BBA through the real evaluation
     evaluate_policy("bba", "s1", trials_per_target=1, seed=0, out_dir=root / "eval" / "bba" / "s1" / "seed0",
@@ -91,6 +95,8 @@ def test_table2_and_comparisons(sweep):
     _, out, _ = sweep
     md = (out / "table2.md").read_text()
     assert "| PDSRL-P | 4 x 1 | 75.0 (100) | 25.0 (0) |" in md
+    assert "| PDSRL-P | 8 x 1 | 62.5 (100) | 37.5 (0) |" in md
+    assert md.index("| PDSRL-P | 4 x 1") < md.index("| PDSRL-P | 8 x 1")
     assert "| S1 | S2 | PDSRL-P | 4 x 1 | 100.0 |" in (out / "transfer.md").read_text()  # trained S1, run on S2
     comp = pd.read_csv(out / "comparisons.csv")
     r = comp[(comp["first"] == "pddrl") & (comp["second"] == "ddpg")].iloc[0]
