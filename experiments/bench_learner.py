@@ -185,15 +185,17 @@ def best_rate(fns: dict, n: int, repeats: int, device) -> tuple[dict, list[dict]
 
 
 ALGOS = ("ddpg", "sac", "pddrl", "pdsrl")
-SETTINGS = {  # name: (optim.precision, optim.compile, optim.fused, optim.cudagraphs)
-    "fp32_eager": ("fp32", False, False, False),  # the old default: the baseline of every speed-up
-    "fp32_kernels_fused": ("fp32", "kernels", True, False),  # the default on a CPU without AMX / AVX512-BF16
-    "bf16_eager": ("bf16", False, False, False),
-    "bf16_kernels": ("bf16", "kernels", False, False),  # the default of the previous commit
-    "bf16_kernels_fused": ("bf16", "kernels", True, False),  # the default here (precision / compile / fused: auto)
-    "bf16_update": ("bf16", "update", False, False),  # fused Adam does not trace (nav.agents.resolve_fused)
-    "bf16_kernels_cudagraphs": ("bf16", "kernels", True, True),  # CUDA only (skipped on CPU)
-    "bf16_update_cudagraphs": ("bf16", "update", False, True),  # CUDA only: TorchRL sota SAC's compile + cudagraphs
+SETTINGS = {  # name: (optim.precision, optim.compile, optim.fused, optim.cudagraphs, agent.batched_critics)
+    "fp32_eager": ("fp32", False, False, False, False),  # the old default: the baseline of every speed-up
+    "fp32_kernels_fused_vmap": ("fp32", "kernels", True, False, False),  # stop 7's default on a CPU without bf16
+    "fp32_kernels_fused": ("fp32", "kernels", True, False, True),  # the default on a CPU without AMX / AVX512-BF16
+    "bf16_eager": ("bf16", False, False, False, False),
+    "bf16_kernels": ("bf16", "kernels", False, False, False),  # the default of stop 5
+    "bf16_kernels_fused_vmap": ("bf16", "kernels", True, False, False),  # stop 7's default with bf16 units
+    "bf16_kernels_fused": ("bf16", "kernels", True, False, True),  # the default here (precision / compile / fused: auto)
+    "bf16_update": ("bf16", "update", False, False, True),  # fused Adam does not trace (nav.agents.resolve_fused)
+    "bf16_kernels_cudagraphs": ("bf16", "kernels", True, True, True),  # CUDA only (skipped on CPU)
+    "bf16_update_cudagraphs": ("bf16", "update", False, True, True),  # CUDA only: TorchRL sota SAC's compile + cudagraphs
 }
 
 
@@ -202,11 +204,13 @@ def build(device: torch.device, B: int, settings: list[str]) -> dict:
     spec = Bounded(-torch.ones(ACT), torch.ones(ACT), (ACT,))
     fns = {}
     for name in settings:
-        precision, comp, fused, graphs = SETTINGS[name]
+        precision, comp, fused, graphs, batched = SETTINGS[name]
         for algo in ALGOS:
             cfg = load_cfg(algo)
             cfg.optim.precision, cfg.optim.compile, cfg.optim.fused = precision, comp, fused
             cfg.optim.cudagraphs = graphs
+            if algo in ("sac", "pdsrl"):
+                cfg.agent.batched_critics = batched
             agent = make_agent(cfg, spec, device=device)
             td = batch(B, device)
             fns[f"{name}/{algo}"] = lambda agent=agent, td=td: update(agent, td)

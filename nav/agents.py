@@ -181,6 +181,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
             target_entropy=float(_get(a, "target_entropy", -float(act_dim))),
             action_spec=spec,
             deactivate_vmap=not bool(_get(a, "vmap_critics", True)),
+            batched_critics=bool(_get(a, "batched_critics", True)),
         )
         if algo == "sac":
             critic = make_critic(obs_dim, act_dim, hidden, 1, device, fli)

@@ -468,3 +468,36 @@ def test_target_clip_is_validated():
     with pytest.raises(ValueError, match="quantile variant"):
         build("pdsrl-gaussian", target_clip=[-20.0, 200.0])
     assert build("pdsrl", target_clip=[-20, 200]).loss_module.target_clip == (-20.0, 200.0)
+
+
+# ------------------------------------------------------------------------------- batched twin critics
+@pytest.mark.parametrize("variant", ["sac", "pdsrl", "pdsrl-gaussian", "pdsrl-cosine"])
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_batched_critics_give_vmaps_losses_and_gradients(variant, precision):
+    """``batched_critics`` (baddbmm over the twin critics) against torchrl's vmap, from the same parameters and
+    batch: the same losses and gradients (fp32: to float rounding; bf16: to bf16 rounding). The cosine head is not
+    a plain MLP and keeps vmap."""
+    from nav.precision import autocast
+
+    torch.manual_seed(0)
+    batched, plain = build(variant, batched_critics=True), build(variant, batched_critics=False)
+    plain.loss_module.load_state_dict(batched.loss_module.state_dict())
+    assert batched.loss_module.critics_batched == (variant != "pdsrl-cosine")
+    assert not plain.loss_module.critics_batched
+    td = random_batch(64)
+    out = {}
+    for name, agent in (("batched", batched), ("plain", plain)):
+        torch.manual_seed(1)  # the same actions sampled by the actor
+        with autocast(torch.device("cpu"), precision):
+            losses = agent.loss_module(td.clone())
+        total = sum(v for k, v in losses.items() if k.startswith("loss_"))
+        grads = torch.autograd.grad(total, param_groups(agent)["critic"] + param_groups(agent)["actor"],
+                                    allow_unused=True)
+        out[name] = ({k: v.detach() for k, v in losses.items() if k.startswith("loss_")}, grads)
+    tol = dict(rtol=1e-4, atol=1e-5) if precision == "fp32" else dict(rtol=2e-2, atol=2e-2)
+    for k in out["plain"][0]:
+        torch.testing.assert_close(out["batched"][0][k].float(), out["plain"][0][k].float(), **tol, msg=k)
+    for gb, gp in zip(out["batched"][1], out["plain"][1], strict=True):
+        assert (gb is None) == (gp is None)
+        if gb is not None:
+            torch.testing.assert_close(gb, gp, **tol)

@@ -9,6 +9,7 @@ tau: 0.001                 # soft target update rate, applied after every update
 final_layer_init: 3.0e-3   # last layer of actor and critic ~ U(+-3e-3) (Lillicrap et al. 2016; authors' config); null = torch init
 num_qvalue_nets: 2         # twin critics (stacked parameters)
 vmap_critics: true         # evaluate the twin critics with torch.vmap (false = torchrl pseudo-vmap loop; same speed on CPU)
+batched_critics: true      # a plain MLP critic: the twin critics as baddbmm (nav/losses/critics.py) instead of vmap; same maths
 variant: quantile          # quantile (the authors' DSAC) | gaussian (Duan et al. DSAC-T)
 num_quantiles: 51          # fixed quantile fractions tau_i = (2i-1)/(2N) (quantile variant)
 head: direct               # direct (MLP outputs the N quantiles) | cosine (authors' tau-embedding head, ~N x cost)

@@ -9,6 +9,7 @@ tau: 0.001                 # soft target update rate, applied after every update
 final_layer_init: 3.0e-3   # last layer of actor and critic ~ U(+-3e-3) (Lillicrap et al. 2016; authors' config); null = torch init
 num_qvalue_nets: 2         # twin critics (stacked parameters)
 vmap_critics: true         # evaluate the twin critics with torch.vmap (false = torchrl pseudo-vmap loop; same speed on CPU)
+batched_critics: true      # a plain MLP critic: the twin critics as baddbmm (nav/losses/critics.py) instead of vmap; same maths
 loss_function: l2          # critic regression loss: l2 | smooth_l1 | l1
 log_std_min: -5.0          # lower bound of the actor's log-std (authors' -20 is a bug, SPEC §7)
 log_std_max: 2.0           # upper bound of the actor's log-std (authors' 200 is a bug, SPEC §7)

@@ -13,11 +13,23 @@ from __future__ import annotations
 from tensordict import TensorDictBase
 from torchrl.objectives import SACLoss
 
+from nav.losses import critics
 from nav.losses.common import CriticPriorityWeightMixin
 
 
 class NavSACLoss(CriticPriorityWeightMixin, SACLoss):
-    """torchrl's SACLoss with the PER weights on loss_qvalue only (see the module docstring)."""
+    """torchrl's SACLoss with the PER weights on loss_qvalue only (see the module docstring).
+
+    ``batched_critics=True`` evaluates a plain MLP critic's C copies as batched matmuls with fused bias
+    (``nav.losses.critics``) instead of torchrl's vmap; the maths are the same (tested), ``critics_batched`` says
+    whether it applied (a critic that is not a plain MLP keeps vmap)."""
+
+    def __init__(self, *args, batched_critics: bool = False, **kwargs):
+        super().__init__(*args, **kwargs)
+        fn = critics.batched_critics(self.qvalue_network) if batched_critics else None
+        if fn is not None:
+            self._vmap_qnetworkN0 = fn  # what every torchrl critic call of SACLoss (v2) goes through
+        self.critics_batched = fn is not None
 
     def qvalue_v2_loss(self, tensordict: TensorDictBase):
         with self.critic_weighting():  # torchrl's twin-critic loss, reduced as mean(w / max(w) * l)
