@@ -328,7 +328,10 @@ def export_results(out: Path, results: Path, python=sys.executable) -> int:
             shutil.copy2(run / ".hydra" / "config.yaml", dst / "config.yaml")
             (dst / ".hydra").mkdir(exist_ok=True)  # nav.report finds a training run by its .hydra/config.yaml
             shutil.copy2(run / ".hydra" / "config.yaml", dst / ".hydra" / "config.yaml")
-        if run.name == "seed0" and not (dst / "export" / "actor.ts").is_file():
+        if run.name == "seed0" and not (dst / "export" / "actor.ts").is_file() and (run / "export" / "actor.ts").is_file():
+            # a run taken back from results (adopt_results) has no checkpoint: its export came back with it
+            shutil.copytree(run / "export", dst / "export", dirs_exist_ok=True)
+        elif run.name == "seed0" and not (dst / "export" / "actor.ts").is_file():
             with open(run / "export.log", "w") as log:
                 rc = subprocess.call([python, "-m", "nav.export", f"checkpoint={run}", f"out={dst / 'export'}",
                                       "--no-torch-export"], stdout=log, stderr=subprocess.STDOUT)
@@ -354,7 +357,7 @@ def adopt_results(out: Path, results: Path) -> int:
     for summary in sorted((results / "train").glob("*/*/seed*/summary.json")):
         run = out / "train" / summary.parent.relative_to(results / "train")
         if not (run / "summary.json").is_file() and not is_locked(run):
-            shutil.copytree(summary.parent, run, dirs_exist_ok=True, ignore=shutil.ignore_patterns("export"))
+            shutil.copytree(summary.parent, run, dirs_exist_ok=True)  # its export too: it has no checkpoint to export
             n += 1
     for summary in sorted((results / "eval").glob("*/*/*/summary.json")):
         ev = out / "eval" / summary.parent.relative_to(results / "eval")

@@ -150,3 +150,19 @@ def test_a_finished_run_is_evaluated_at_once_even_when_the_budget_stops_the_swee
                                train_args=(), retry_crashed=False, evals=evals)
     assert finished["done"] == [fast] and finished["interrupted"] == [slow]
     assert calls == [["seed0_t3", "seed0_t25"]]  # the fast run's two Table II evaluations, nothing of the slow one
+
+
+def test_an_adopted_run_exports_to_other_results_without_its_checkpoint(tmp_path):
+    """A finished run taken back from results (no checkpoint) keeps its exported actor when the sweep exports to
+    another results dir: it is copied, not re-exported from a checkpoint the run no longer has."""
+    src = tmp_path / "results_a" / "train" / "ddpg" / "s1" / "seed0"
+    (src / "export").mkdir(parents=True)
+    (src / "summary.json").write_text('{"frames": 10}')
+    (src / "metrics.csv").write_text("frames\n10\n")
+    (src / "export" / "actor.ts").write_bytes(b"ts")
+    out = tmp_path / "sweep"
+    assert paper.adopt_results(out, tmp_path / "results_a") == 1
+    assert paper.export_results(out, tmp_path / "results_b") == 1
+    dst = tmp_path / "results_b" / "train" / "ddpg" / "s1" / "seed0"
+    assert (dst / "export" / "actor.ts").read_bytes() == b"ts" and (dst / "summary.json").is_file()
+    assert not (out / "train" / "ddpg" / "s1" / "seed0" / "export.log").exists()  # no export was attempted
