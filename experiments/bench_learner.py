@@ -209,8 +209,7 @@ def build(device: torch.device, B: int, settings: list[str]) -> dict:
             cfg = load_cfg(algo)
             cfg.optim.precision, cfg.optim.compile, cfg.optim.fused = precision, comp, fused
             cfg.optim.cudagraphs = graphs
-            if algo in ("sac", "pdsrl"):
-                cfg.agent.batched_critics = batched
+            cfg.agent.batched_critics = batched  # read by SAC and PDSRL only
             agent = make_agent(cfg, spec, device=device)
             td = batch(B, device)
             fns[f"{name}/{algo}"] = lambda agent=agent, td=td: update(agent, td)

@@ -328,15 +328,16 @@ def export_results(out: Path, results: Path, python=sys.executable) -> int:
             shutil.copy2(run / ".hydra" / "config.yaml", dst / "config.yaml")
             (dst / ".hydra").mkdir(exist_ok=True)  # nav.report finds a training run by its .hydra/config.yaml
             shutil.copy2(run / ".hydra" / "config.yaml", dst / ".hydra" / "config.yaml")
-        if run.name == "seed0" and not (dst / "export" / "actor.ts").is_file() and (run / "export" / "actor.ts").is_file():
-            # a run taken back from results (adopt_results) has no checkpoint: its export came back with it
-            shutil.copytree(run / "export", dst / "export", dirs_exist_ok=True)
-        elif run.name == "seed0" and not (dst / "export" / "actor.ts").is_file():
-            with open(run / "export.log", "w") as log:
-                rc = subprocess.call([python, "-m", "nav.export", f"checkpoint={run}", f"out={dst / 'export'}",
-                                      "--no-torch-export"], stdout=log, stderr=subprocess.STDOUT)
-            if rc != 0:
-                tqdm.write(f"[nav.paper] export of {run} failed (rc={rc}); see {run / 'export.log'}")
+        if run.name == "seed0" and not (dst / "export" / "actor.ts").is_file():
+            if (run / "export" / "actor.ts").is_file():
+                # a run taken back from results (adopt_results) has no checkpoint: its export came back with it
+                shutil.copytree(run / "export", dst / "export", dirs_exist_ok=True)
+            else:
+                with open(run / "export.log", "w") as log:
+                    rc = subprocess.call([python, "-m", "nav.export", f"checkpoint={run}", f"out={dst / 'export'}",
+                                          "--no-torch-export"], stdout=log, stderr=subprocess.STDOUT)
+                if rc != 0:
+                    tqdm.write(f"[nav.paper] export of {run} failed (rc={rc}); see {run / 'export.log'}")
         n += 1
     for ev in sorted((out / "eval").glob("*/*/*")):
         if ev.is_dir() and (ev / "summary.json").is_file():

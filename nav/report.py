@@ -109,8 +109,9 @@ def find_evaluations(dirs) -> list[dict]:
             s["scenario"] = scenario_key(s["scenario"])
             s["train_scenario"] = scenario_key(s.get("train_scenario"))
             s["seed"] = int(s.get("seed") or 0)
+            s["trials"] = int(s.get("trials") or 0)
             s["_dir"] = str(p.parent)
-            key = (s["approach"], s["scenario"], s["train_scenario"], s["seed"], int(s.get("trials") or 0))
+            key = (s["approach"], s["scenario"], s["train_scenario"], s["seed"], s["trials"])
             mtime = p.stat().st_mtime
             if key not in found or mtime >= found[key][0]:
                 found[key] = (mtime, s)
@@ -123,7 +124,7 @@ def one_per_seed(evals: list[dict]) -> list[dict]:
     best: dict[tuple, dict] = {}
     for s in evals:
         key = (s["approach"], s["scenario"], s["train_scenario"], s["seed"])
-        if key not in best or int(s.get("trials") or 0) > int(best[key].get("trials") or 0):
+        if key not in best or s["trials"] > best[key]["trials"]:
             best[key] = s
     return list(best.values())
 
@@ -427,8 +428,8 @@ def table2(evals: list[dict]):
     rows = []
     for a in approaches:
         # one row per trial count: the paper's 12 (3 per target) and the 100 of Table I's protocol
-        for n in sorted({int(s.get("trials") or 0) for s in t2 if s["approach"] == a}):
-            cell = [s for s in t2 if s["approach"] == a and int(s.get("trials") or 0) == n]
+        for n in sorted({s["trials"] for s in t2 if s["approach"] == a}):
+            cell = [s for s in t2 if s["approach"] == a and s["trials"] == n]
             paper = PAPER_TABLE2.get(a, (None, None))
             rows.append({"approach": a, "trials_per_seed": n, "paper_success": paper[0], "paper_crash": paper[1],
                          **cell_stats(cell)})

@@ -48,11 +48,13 @@ def _flat_storage(ckpt: dict):
     return (replay.get("_storage") or {}).get("_storage")
 
 
-def _with(flat, items) -> OrderedDict:
-    """``items`` as an OrderedDict that keeps ``flat``'s ``_metadata`` (``TensorDict.load_state_dict`` reads it)."""
-    out = OrderedDict(items)
-    out._metadata = getattr(flat, "_metadata", None)
-    return out
+def _with_storage(ckpt: dict, flat, items) -> dict:
+    """``ckpt`` with its replay's flat storage replaced by ``items``, keeping ``flat``'s ``_metadata``
+    (``TensorDict.load_state_dict`` reads it)."""
+    new = OrderedDict(items)
+    new._metadata = getattr(flat, "_metadata", None)
+    st = {**ckpt["replay"]["_storage"], "_storage": new}
+    return {**ckpt, "replay": {**ckpt["replay"], "_storage": st}}
 
 
 def dedup_next_observation(ckpt: dict) -> dict:
@@ -66,8 +68,7 @@ def dedup_next_observation(ckpt: dict) -> dict:
     ref = torch.tensor([rows.get(r.tobytes(), -1) for r in nxt], dtype=torch.int32)
     items = [(k, v) for k, v in flat.items() if k != "next.observation"]
     items += [(REF, ref), (MISSING, flat["next.observation"][ref < 0].clone())]
-    st = {**ckpt["replay"]["_storage"], "_storage": _with(flat, items)}
-    return {**ckpt, "replay": {**ckpt["replay"], "_storage": st}}
+    return _with_storage(ckpt, flat, items)
 
 
 def restore_next_observation(ckpt: dict) -> dict:
@@ -79,8 +80,7 @@ def restore_next_observation(ckpt: dict) -> dict:
     nxt = obs[ref.clamp(min=0)].clone()
     nxt[ref < 0] = flat[MISSING]
     items = [(k, v) for k, v in flat.items() if k not in (REF, MISSING)] + [("next.observation", nxt)]
-    st = {**ckpt["replay"]["_storage"], "_storage": _with(flat, items)}
-    return {**ckpt, "replay": {**ckpt["replay"], "_storage": st}}
+    return _with_storage(ckpt, flat, items)
 
 
 def _copy_small(src: Path, dst: Path) -> None:
