@@ -436,6 +436,19 @@ def _eager(agent: Agent) -> None:
     agent.compiled = False
 
 
+def actor_saturation(agent: Agent, batch: TensorDictBase, threshold: float = 0.99) -> float:
+    """Fraction of the entries of the evaluation action mu(s) (the deterministic actor, tanh(loc) for SAC/PDSRL) with
+    |mu| > ``threshold`` over the observations of a replay batch, for metrics.csv.
+
+    Why: the DDPG-family runs that fail do so with an actor stuck in tanh's flat tail (pre-tanh |x| ~ 13-16 on S2,
+    ``experiments/ddpg_q_landscape.py``), where its gradient vanishes and it can no longer follow the critic. This
+    column shows when that starts, from the training log, without a checkpoint. One no-grad actor forward per log row.
+    """
+    with torch.no_grad():
+        td = agent.policy_eval(batch.select("observation").to(agent.device))
+    return float((td.get("action").abs() > threshold).float().mean())
+
+
 def update(agent: Agent, batch: TensorDictBase) -> TensorDict:
     """One gradient step of every optimiser + one soft target update; writes "td_error" [B] into ``batch``.
 

@@ -34,7 +34,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 from tqdm import tqdm
 
-from nav.agents import ALGOS
+from nav.agents import ALGOS, actor_saturation
 from nav.checkpoint import (
     FORMAT,
     CheckpointError,
@@ -503,6 +503,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
                                "learner_threads": torch.get_num_threads()}
                         if acc_n:
                             row.update({k: float(v) / acc_n for k, v in acc.items()})
+                            row["actor_saturation"] = actor_saturation(agent, sample)
                             if cfg.replay.prioritized:
                                 row["beta"] = beta
                                 row["priority_mean"] = float(rb.sampler._sum_tree.query(0, len(rb)) / len(rb))

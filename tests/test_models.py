@@ -274,6 +274,22 @@ def test_fresh_actor_outputs_near_zero(algo):
     assert default.policy_eval(obs.clone())["action"].abs().max() > 0.05  # the bound above is not trivial
 
 
+@pytest.mark.parametrize("algo", ["ddpg", "pddrl", "sac", "pdsrl"])
+def test_actor_saturation_counts_the_eval_actions_in_tanhs_flat_tail(algo):
+    """metrics.csv's actor_saturation: 0 for a fresh actor (a ~ 0), and the share of saturated action entries once
+    the last layer's bias pushes one output (DDPG family: a_w; SAC family: loc_w) far into tanh's tail."""
+    from nav.agents import actor_saturation
+
+    torch.manual_seed(0)
+    agent = make_agent(load_cfg(algo), spec())
+    obs = obs_td(256)
+    assert actor_saturation(agent, obs) == 0.0
+    with torch.no_grad():
+        last_linear(agent.policy_eval).bias[1] = 20.0  # output 1: a_w, or the loc of a_w (loc comes first)
+    assert actor_saturation(agent, obs) == 0.5  # one of the two action entries of every state
+    assert "action" not in obs.keys()  # the batch itself is not written
+
+
 def test_squashed_mean_eval_action_is_the_expected_tanh_action():
     """eval_action=mean returns E[tanh(u)], u ~ N(loc, std^2) (Gauss-Hermite); median returns tanh(loc). On a wide,
     saturating policy with loc ~ 0 they differ: the median is ~0, the mean follows the mass of the samples."""

@@ -52,6 +52,7 @@ def test_every_agent_trains_on_s1(agent, tmp_path):
     assert [int(r["frames"]) for r in rows] == [100, 200, 300]
     trained = [r for r in rows if r["loss_value"]]
     assert trained and all(float(r["loss_value"]) == float(r["loss_value"]) for r in trained)
+    assert all(0.0 <= float(r["actor_saturation"]) <= 1.0 for r in trained)
     if agent.endswith("_p"):
         assert float(trained[-1]["beta"]) > 0.4  # annealed towards 1
     # the checkpoint loads into an evaluation policy whose weights moved away from a fresh agent's
