@@ -203,6 +203,8 @@ class Jobs:
                 self.finished["done"].append(cell)
             elif rc == INTERRUPTED or self.stopping:
                 self.finished["interrupted"].append(cell)
+            elif is_locked(run):  # nav.train refused it: another sweep took the run since it was checked. Not a crash
+                self.finished.setdefault("elsewhere", []).append(cell)
             else:
                 tail = (run / "train.log").read_text()[-3000:]
                 (run / "crashed.json").write_text(json.dumps({"exit_code": rc, "log_tail": tail}, indent=1))
@@ -258,7 +260,15 @@ def train_all(cells, out: Path, *, jobs: int, threads, deadline: float | None, q
                 break
             while todo and len(pool.running) < pool.jobs and (deadline is None or deadline - now > START_MARGIN_S):
                 cell = todo.pop(0)
-                resume = run_state(cell.run_dir(out), retry_crashed) == "resume"
+                # checked again: another sweep on the same --out may have started, stopped, finished or crashed it
+                # since the plan (started as "new" then, it was refused by the lock and recorded as crashed here)
+                state = run_state(cell.run_dir(out), retry_crashed)
+                if state not in ("new", "resume"):
+                    tqdm.write(f"[nav.paper] skip   {cell.approach}/{cell.scenario}/seed{cell.seed}: {state} "
+                               f"(another sweep)")
+                    bar.update(state == "done")
+                    continue
+                resume = state == "resume"
                 pool.start(cell, train_command(cell, out, resume=resume, threads=threads, quick=quick,
                                                train_args=train_args))
                 tqdm.write(f"[nav.paper] {'resume' if resume else 'start '} {cell.approach}/{cell.scenario}/"

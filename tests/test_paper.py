@@ -166,3 +166,59 @@ def test_an_adopted_run_exports_to_other_results_without_its_checkpoint(tmp_path
     dst = tmp_path / "results_b" / "train" / "ddpg" / "s1" / "seed0"
     assert (dst / "export" / "actor.ts").read_bytes() == b"ts" and (dst / "summary.json").is_file()
     assert not (out / "train" / "ddpg" / "s1" / "seed0" / "export.log").exists()  # no export was attempted
+
+
+def test_a_run_another_sweep_took_since_the_plan_is_skipped(tmp_path, monkeypatch):
+    """Two sweeps on one --out: one reaches a run that the other started after the first had planned it. It used
+    to start it as "new"; nav.train refused it (the lock) and the sweep wrote crashed.json into a run that went on
+    training. The state is checked again before each start."""
+    from nav.train import RunLock
+
+    out = tmp_path / "sweep"
+    cell = paper.Cell("ddpg", "s1", 0)
+    run = cell.run_dir(out)
+    started = []
+    monkeypatch.setattr(paper.Jobs, "start", lambda self, c, cmd: started.append(c))
+    real, plans = paper.run_state, iter(["new"])  # the plan saw it new; the check before the start sees the lock
+    monkeypatch.setattr(paper, "run_state", lambda r, retry_crashed=False: next(plans, None) or real(r, retry_crashed))
+    lock = RunLock(run)  # the other sweep's nav.train
+    try:
+        finished = paper.train_all([cell], out, jobs=1, threads=1, deadline=None, quick=True, train_args=(),
+                                   retry_crashed=False)
+    finally:
+        lock.release()
+    assert started == [] and finished["crashed"] == [] and not (run / "crashed.json").exists()
+
+
+def test_a_start_refused_by_another_sweeps_lock_is_not_a_crash(tmp_path):
+    """The same race inside the window between that check and nav.train taking the lock: the refusal (exit 2
+    while another process holds the run's lock) is recorded as 'elsewhere'; the same exit without a holder is a
+    crash with its crashed.json."""
+    import sys
+    import time
+
+    from nav.train import RunLock
+
+    out = tmp_path / "sweep"
+    cell = paper.Cell("ddpg", "s1", 0)
+    run = cell.run_dir(out)
+    refused = [sys.executable, "-c", "raise SystemExit(2)"]
+
+    def wait(pool):
+        t0 = time.monotonic()
+        while pool.running and time.monotonic() - t0 < 60:
+            pool.poll()
+            time.sleep(0.05)
+
+    pool = paper.Jobs(out, 1, None)
+    lock = RunLock(run)
+    try:
+        pool.start(cell, refused)
+        wait(pool)
+    finally:
+        lock.release()
+    assert pool.finished["elsewhere"] == [cell] and pool.finished["crashed"] == []
+    assert not (run / "crashed.json").exists()
+    pool.start(cell, refused)
+    wait(pool)
+    assert pool.finished["crashed"] == [cell] and json.loads((run / "crashed.json").read_text())["exit_code"] == 2
