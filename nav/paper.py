@@ -177,7 +177,7 @@ class Jobs:
     def __init__(self, out: Path, jobs: int, deadline: float | None):
         self.out, self.jobs, self.deadline = out, max(1, jobs), deadline
         self.running: dict[Cell, tuple[subprocess.Popen, float, object]] = {}
-        self.finished: dict[str, list[Cell]] = {"done": [], "crashed": [], "interrupted": []}
+        self.finished: dict[str, list[Cell]] = {"done": [], "crashed": [], "interrupted": [], "elsewhere": []}
         self.stopping = False
 
     def start(self, cell: Cell, cmd: list[str]) -> None:
@@ -204,7 +204,7 @@ class Jobs:
             elif rc == INTERRUPTED or self.stopping:
                 self.finished["interrupted"].append(cell)
             elif is_locked(run):  # nav.train refused it: another sweep took the run since it was checked. Not a crash
-                self.finished.setdefault("elsewhere", []).append(cell)
+                self.finished["elsewhere"].append(cell)
             else:
                 tail = (run / "train.log").read_text()[-3000:]
                 (run / "crashed.json").write_text(json.dumps({"exit_code": rc, "log_tail": tail}, indent=1))
