@@ -149,20 +149,18 @@ def table1_scenarios(evals: list[dict]) -> list[str]:
 
 
 def find_training_runs(dirs, evaluations=()) -> list[dict]:
-    """Training runs with a metrics.csv: {approach, scenario, seed, metrics_path}."""
-    runs: dict[str, dict] = {}
-    for s in evaluations:
-        rd = s.get("run_dir")
-        if rd and (pathlib.Path(rd) / "metrics.csv").is_file() and s.get("train_scenario"):
-            runs[str(pathlib.Path(rd).resolve())] = {
-                "approach": s["approach"], "scenario": s["train_scenario"], "seed": s["seed"],
-                "metrics_path": pathlib.Path(rd) / "metrics.csv",
-            }
+    """Training runs with a metrics.csv: {approach, scenario, seed, metrics_path}, one per (approach, scenario, seed).
+
+    The runs under ``dirs`` come first (what the report is given, e.g. the exported ``results/train``); an
+    evaluation's ``run_dir`` adds a run only if no run of that identity was found there. Without this an exported
+    run counted twice on the machine that still holds its original directory (Table II's evaluations point to it),
+    and Fig. 4's legend said 2 seeds where there was one.
+    """
+    runs: dict[tuple, dict] = {}
     for d in dirs:
-        for m in pathlib.Path(d).rglob("metrics.csv"):
-            key = str(m.parent.resolve())
+        for m in sorted(pathlib.Path(d).rglob("metrics.csv")):
             cfg_path = m.parent / ".hydra" / "config.yaml"
-            if key in runs or not cfg_path.is_file():
+            if not cfg_path.is_file():
                 continue
             try:
                 import yaml
@@ -170,7 +168,7 @@ def find_training_runs(dirs, evaluations=()) -> list[dict]:
                 cfg = yaml.safe_load(cfg_path.read_text()) or {}
                 agent = cfg.get("agent") or {}
                 scen = cfg.get("scenario") or {}
-                runs[key] = {
+                run = {
                     "approach": str(agent.get("name")).lower(),
                     "scenario": scenario_key(scen.get("name") if isinstance(scen, dict) else scen),
                     "seed": int(cfg.get("seed") or 0),
@@ -178,6 +176,19 @@ def find_training_runs(dirs, evaluations=()) -> list[dict]:
                 }
             except Exception as e:  # a foreign or broken config: skip it, say so
                 print(f"[nav.report] skipping {m}: {e}", file=sys.stderr)
+                continue
+            key = (run["approach"], run["scenario"], run["seed"])
+            if key in runs:
+                print(f"[nav.report] {m.parent}: a second run of {'/'.join(map(str, key))}; Fig. 4 uses "
+                      f"{runs[key]['metrics_path'].parent}", file=sys.stderr)
+                continue
+            runs[key] = run
+    for s in evaluations:
+        rd = s.get("run_dir")
+        if rd and (pathlib.Path(rd) / "metrics.csv").is_file() and s.get("train_scenario"):
+            key = (s["approach"], s["train_scenario"], s["seed"])
+            runs.setdefault(key, {"approach": s["approach"], "scenario": s["train_scenario"], "seed": s["seed"],
+                                  "metrics_path": pathlib.Path(rd) / "metrics.csv"})
     return list(runs.values())
 
 

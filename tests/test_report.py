@@ -328,3 +328,27 @@ def test_report_with_only_crashed_runs(tmp_path):
     md = (tmp_path / "r" / "table1.md").read_text()
     assert "| S2 | – (62) | – (100) | crashed (0) |" in md and "| S2 | SAC | 0 | 137 | Killed |" in md
     assert "no training runs" in (tmp_path / "r" / "learning_speed.md").read_text()
+
+
+def test_exported_run_counts_once_beside_its_original(tmp_path):
+    """Table II's evaluations point at the run's original directory; where that still exists beside the exported
+    copy the report is given, Fig. 4 must see one run, the copy (it said 2 seeds for 1 on the sweep machine)."""
+    from nav.report import find_evaluations, find_training_runs
+
+    original = tmp_path / "sweep" / "train" / "pdsrl" / "s3" / "seed0"
+    (original / ".hydra").mkdir(parents=True)
+    pd.DataFrame({"frames": [1000, 2000], "episode_reward_ma": [0.0, 150.0]}).to_csv(original / "metrics.csv",
+                                                                                    index=False)
+    (original / ".hydra" / "config.yaml").write_text("agent:\n  name: pdsrl\nscenario:\n  name: s3\nseed: 0\n")
+    results = tmp_path / "results"
+    import shutil
+
+    shutil.copytree(original, results / "train" / "pdsrl" / "s3" / "seed0")
+    fake_eval(results, "pdsrl", "extra", 0, [1, 2, 1, 3], train_scenario="s3", run_dir=original)
+    runs = find_training_runs([results], find_evaluations([results]))
+    assert [(r["approach"], r["scenario"], r["seed"]) for r in runs] == [("pdsrl", "s3", 0)]
+    assert results in runs[0]["metrics_path"].parents
+    # without the copy, the evaluation's run_dir still finds the run
+    shutil.rmtree(results / "train")
+    runs = find_training_runs([results], find_evaluations([results]))
+    assert [r["metrics_path"] for r in runs] == [original / "metrics.csv"]
