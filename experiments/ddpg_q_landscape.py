@@ -42,6 +42,12 @@ from nav.envs.knobs import train_env_knobs  # noqa: E402
 from nav.protocol import evaluate_policy  # noqa: E402
 
 
+def action_grid(grid: int) -> torch.Tensor:
+    """Every (a_v, a_w) of a grid x grid lattice of the action box [-1, 1]^2: [grid * grid, 2]."""
+    lin = torch.linspace(-1, 1, grid)
+    return torch.stack(torch.meshgrid(lin, lin, indexing="ij"), -1).reshape(-1, 2)
+
+
 def q_values(loss, obs: torch.Tensor, actions: torch.Tensor, pairs: bool = False) -> torch.Tensor:
     """Q(s, a) for every (state, action) pair: obs [S, D], actions [A, 2] -> [S, A] (``pairs``: row i with
     action i, [S] -> [S, 1]). DDPG: the critic; PDDRL: the categorical critic's mean sum_j z_j p_j; SAC / PDSRL:
@@ -91,8 +97,7 @@ def study(run: Path, grid: int, trials_per_target: int) -> dict:
             obs = torch.cat(rec.seen)[:: max(1, sum(len(o) for o in rec.seen) // 2000)]  # <= ~2000 states
             pre = net.preactivation(obs) if deterministic else net(obs)[0]  # pre-tanh output (loc for SAC)
             mu = torch.tanh(pre)
-    lin = torch.linspace(-1, 1, grid)
-    actions = torch.stack(torch.meshgrid(lin, lin, indexing="ij"), -1).reshape(-1, 2)  # (a_v, a_w)
+    actions = action_grid(grid)  # (a_v, a_w)
     with torch.no_grad():
         q_grid = q_values(loss, obs, actions)
         q_mu = torch.stack([q_values(loss, obs[i:i + 1], mu[i:i + 1])[0, 0] for i in range(len(obs))])

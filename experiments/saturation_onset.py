@@ -37,7 +37,7 @@ from torchrl.data import Bounded
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from experiments.ddpg_q_landscape import q_values  # noqa: E402
+from experiments.ddpg_q_landscape import action_grid, q_values  # noqa: E402
 from nav.agents import actor_saturation, make_agent, update  # noqa: E402
 from nav.envs import make_env  # noqa: E402
 from nav.envs.knobs import env_knobs, train_env_knobs  # noqa: E402
@@ -84,8 +84,7 @@ def _td(obs: torch.Tensor) -> TensorDict:
 
 
 def q_range(agent, obs: torch.Tensor, grid: int = 11) -> float:
-    lin = torch.linspace(-1, 1, grid)
-    actions = torch.stack(torch.meshgrid(lin, lin, indexing="ij"), -1).reshape(-1, 2)
+    actions = action_grid(grid)
     with torch.no_grad():
         q = q_values(agent.loss_module, obs, actions)
     return float((q.max(1).values - q.min(1).values).mean())

@@ -38,7 +38,7 @@ from omegaconf import OmegaConf
 from torchrl.data import Bounded
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments.ddpg_q_landscape import q_values  # noqa: E402
+from experiments.ddpg_q_landscape import action_grid, q_values  # noqa: E402
 from nav.agents import make_agent  # noqa: E402
 from nav.checkpoint import load_checkpoint, resolve_checkpoint_path  # noqa: E402
 
@@ -50,8 +50,7 @@ def value_by_distance(loss, ranges: float, grid: int = 21) -> torch.Tensor:
     """V(d) = max over a grid of actions of Q at the open-field state at distance d (heading 0): [len(DISTANCES)]."""
     n = len(DISTANCES)
     obs = torch.cat([torch.full((n, 24), ranges), DISTANCES[:, None], torch.zeros(n, 1)], -1)
-    lin = torch.linspace(-1, 1, grid)
-    actions = torch.stack(torch.meshgrid(lin, lin, indexing="ij"), -1).reshape(-1, 2)
+    actions = action_grid(grid)
     with torch.no_grad():
         return q_values(loss, obs, actions).max(1).values
 
