@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 from experiments.ddpg_q_landscape import action_grid, q_values  # noqa: E402
 from nav.agents import actor_saturation, make_agent, update  # noqa: E402
 from nav.envs import make_env  # noqa: E402
-from nav.envs.knobs import env_knobs, train_env_knobs  # noqa: E402
+from nav.envs.knobs import env_knobs  # noqa: E402
 from nav.replay import NStepWriter, make_replay_buffer  # noqa: E402
 from nav.train import seed_everything  # noqa: E402
 
@@ -49,7 +49,7 @@ def random_replay(cfg, frames: int, seed: int):
     """A replay holding ``frames`` uniform-random transitions of 4 robots, as a run's first batches give it."""
     rb = make_replay_buffer(cfg.replay, batch_size=int(cfg.optim.batch_size), device="cpu")
     writer = NStepWriter(rb, int(cfg.agent.get("n_steps", 1) or 1), float(cfg.agent.gamma))
-    env = make_env(str(cfg.scenario.name), num_envs=4, seed=seed, **train_env_knobs(env_knobs(cfg)))
+    env = make_env(str(cfg.scenario.name), num_envs=4, seed=seed, **env_knobs(cfg))
     td = env.rollout(frames // 4, break_when_any_done=False)  # no policy: the spec's uniform random action
     writer.extend(td)
     env.close()
