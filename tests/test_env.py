@@ -141,6 +141,29 @@ def test_goal_reward():
     assert out["outcome"].item() == 1 and out["reward"].item() == 200.0 and out["terminated"].item()
 
 
+@pytest.mark.parametrize("preset, goal_at, collide_at", [("paper", 0.25, 0.12), ("authors", 0.35, 0.18)])
+def test_env_preset_radii(preset, goal_at, collide_at):
+    """configs/env/<preset>.yaml reaches the simulator: a goal registers just inside its goal radius and not just
+    outside, a collision just inside its collision range and not just outside; every other knob is the paper's."""
+    from hydra import compose, initialize_config_dir
+
+    from nav.envs.knobs import train_env_knobs
+    from nav.resources import config_dir
+
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        cfg, paper = compose("train", overrides=[f"env={preset}"]), compose("train")
+    knobs = train_env_knobs(cfg)
+    others = {k: v for k, v in train_env_knobs(paper).items() if k not in ("goal_radius", "collision_range")}
+    assert {k: knobs[k] for k in others} == others
+    env = make_env("s1", num_envs=4, seed=0, **{**knobs, "range_noise_std": 0.0})
+    env.reset(TensorDict({  # robots 0-1 face the east wall at collide_at -+ 0.01 m, robots 2-3 their target at goal_at -+ 0.01
+        "start_pose": torch.tensor([[HALF - collide_at + 0.01, 0, 0], [HALF - collide_at - 0.01, 0, 0],
+                                    [0, 0, 0], [0, 0, 0]], dtype=torch.float32),
+        "target": torch.tensor([[0, 0], [0, 0], [goal_at - 0.01, 0], [goal_at + 0.01, 0]], dtype=torch.float32)}, [4]))
+    out = env.step(act(env, 0.0, 0.0))["next"]
+    assert out["outcome"][:, 0].tolist() == [2, 0, 1, 0]
+
+
 def test_heading_error_sign():
     env = make_env("s1", num_envs=2, seed=0)
     td = env.reset(TensorDict({"start_pose": torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 3.0]]),

@@ -104,10 +104,11 @@ def run_cli(*args):
                           timeout=120)
 
 
-def test_unknown_agent_is_named():
-    out = run_cli("agent=nope")
+@pytest.mark.parametrize("group", ["agent", "env"])
+def test_unknown_group_option_is_named(group):
+    out = run_cli(f"{group}=nope")
     assert out.returncode != 0
-    assert "nope" in out.stderr and "agent" in out.stderr
+    assert "nope" in out.stderr and f"'{group}'" in out.stderr
 
 
 @pytest.mark.parametrize(("override", "names"), [("replay.size=-1", ("replay.size", "-1")),

@@ -1,5 +1,0 @@
-- agent=ddpg_p
-- scenario=s3
-- seed=0
-- collector.learner_threads=1
-- progress=false
