@@ -23,13 +23,16 @@ import sys
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from nav.checkpoint import load_policy  # noqa: E402
 from nav.envs.knobs import train_env_knobs  # noqa: E402
 from nav.protocol import evaluate_policy  # noqa: E402
+from nav.resources import config_dir  # noqa: E402
 
-PAPER = {"goal_radius": 0.25, "collision_range": 0.12}
+_PAPER_ENV = OmegaConf.load(config_dir() / "env" / "paper.yaml")  # the default preset: one source for the radii
+PAPER = {"goal_radius": float(_PAPER_ENV.goal_radius), "collision_range": float(_PAPER_ENV.collision_range)}
 
 
 def outcome(s: dict) -> str:

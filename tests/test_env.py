@@ -10,12 +10,15 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
+from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 import nav.envs  # noqa: F401  (registers the gymnasium ids)
 from nav.envs import make_env
+from nav.envs.knobs import train_env_knobs
 from nav.envs.sim import DT, unicycle_step
+from nav.resources import config_dir
 from nav.scenarios import MJCF_DIR, SCENARIOS
 
 HALF = 1.85  # S1/S2 free interior half-width (SPEC §3)
@@ -145,11 +148,6 @@ def test_goal_reward():
 def test_env_preset_radii(preset, goal_at, collide_at):
     """configs/env/<preset>.yaml reaches the simulator: a goal registers just inside its goal radius and not just
     outside, a collision just inside its collision range and not just outside; every other knob is the paper's."""
-    from hydra import compose, initialize_config_dir
-
-    from nav.envs.knobs import train_env_knobs
-    from nav.resources import config_dir
-
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
         cfg, paper = compose("train", overrides=[f"env={preset}"]), compose("train")
     knobs = train_env_knobs(cfg)
