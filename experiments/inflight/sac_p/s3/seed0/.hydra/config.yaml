@@ -57,9 +57,6 @@ optim:
   cudagraphs: false
 logger:
   backend: csv
-seed: 0
-device: auto
-resume: null
 env:
   max_steps: 500
   goal_radius: 0.25
@@ -71,6 +68,9 @@ env:
   velocity_scale: 1.0
   goal_clearance: 0.3
   after_goal: stay
+seed: 0
+device: auto
+resume: /work/nav_runs/table1/train/sac_p/s3/seed0
 eval:
   every_frames: 5000
   trials_per_target: 5

@@ -118,10 +118,11 @@ hydra:
     - seed=0
     - collector.learner_threads=1
     - progress=false
+    - resume=/work/nav_runs/table1/train/sac_p/s3/seed0
   job:
     name: train
     chdir: false
-    override_dirname: agent=sac_p,collector.learner_threads=1,progress=false,scenario=s3,seed=0
+    override_dirname: agent=sac_p,collector.learner_threads=1,progress=false,resume=/work/nav_runs/table1/train/sac_p/s3/seed0,scenario=s3,seed=0
     id: ???
     num: ???
     config_name: train
@@ -148,6 +149,7 @@ hydra:
       provider: schema
     output_dir: /work/nav_runs/table1/train/sac_p/s3/seed0
     choices:
+      env: paper
       logger: csv
       optim: default
       collector: default
