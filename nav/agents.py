@@ -120,6 +120,8 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
     fli = a.get("final_layer_init", FINAL_LAYER_INIT)  # final-layer U(+-fli) init (nav.models)
     fli = float(fli) if fli else None  # null / 0: torch's default init
 
+    # which losses the PER weights scale (nav.losses.common.CriticPriorityWeightMixin); inert without PER weights
+    weighted = str(_get(cfg.replay, "weighted_losses", "critic")) if "replay" in cfg else "critic"
     exploration = None
     if algo in ("ddpg", "pddrl"):
         actor = make_deterministic_actor(obs_dim, act_dim, hidden, device, fli)
@@ -145,6 +147,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
                 delay_actor=bool(_get(a, "delay_actor", True)),
                 delay_value=True,
                 preact_l2=float(_get(a, "preact_l2", 0.0)),
+                weighted_losses=weighted,
             )
         else:
             num_atoms = int(_get(a, "num_atoms", 51))
@@ -157,6 +160,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
                 num_atoms=num_atoms,
                 delay_actor=bool(_get(a, "delay_actor", True)),
                 preact_l2=float(_get(a, "preact_l2", 0.0)),
+                weighted_losses=weighted,
             )
         groups = {"actor": loss.actor_network_params, "critic": loss.value_network_params}
     else:
@@ -182,6 +186,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
             action_spec=spec,
             deactivate_vmap=not bool(_get(a, "vmap_critics", True)),
             batched_critics=bool(_get(a, "batched_critics", True)),
+            weighted_losses=weighted,
         )
         if algo == "sac":
             critic = make_critic(obs_dim, act_dim, hidden, 1, device, fli)

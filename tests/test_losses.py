@@ -374,6 +374,44 @@ def test_skewed_priority_weights_change_only_the_critic_loss(variant):
 
 
 @pytest.mark.parametrize("variant", list(VARIANTS))
+def test_weighted_losses_all_weights_the_actor_and_alpha_terms_too(variant):
+    """replay.weighted_losses=all (an ablation): skewed weights now change loss_actor (and loss_alpha), while the
+    critic loss is the default's to the bit; equal weights still give the unweighted losses."""
+    torch.manual_seed(0)
+    B = 16
+    td = random_batch(B, steps=torch.randint(1, 6, (B, 1)))
+    w = torch.rand(B) ** 3 + 0.01
+    torch.manual_seed(0)
+    default = build(variant, alpha_init=0.5)  # alpha 1 would make loss_alpha = -log(alpha) * (...) = 0
+    torch.manual_seed(0)
+    agent = build(variant, alpha_init=0.5, **{"replay.weighted_losses": "all"})
+    out_none, _ = run_loss(agent, td)
+    out_flat, _ = run_loss(agent, td, torch.full((B,), 0.3))
+    out_w, _ = run_loss(agent, td, w)
+    out_default, _ = run_loss(default, td, w)
+    vkey = critic_key(out_w)
+    torch.testing.assert_close(out_w[vkey], out_default[vkey], rtol=0, atol=0)
+    for k in ("loss_actor", "loss_alpha"):
+        if k in out_none.keys():
+            torch.testing.assert_close(out_flat[k], out_none[k], msg=k)
+            assert not torch.allclose(out_w[k], out_none[k]), k
+    if agent.algo == "ddpg":  # loss_actor = mean_i(w_i / max w * -Q(s_i, mu(s_i))), computed here
+        loss = agent.loss_module
+        x = td.select("observation").clone()
+        with torch.no_grad():
+            with loss.actor_network_params.to_module(loss.actor_network):
+                x = loss.actor_network(x)
+            with loss.value_network_params.to_module(loss.value_network):
+                q = loss.value_network(x)["state_action_value"].squeeze(-1)
+        torch.testing.assert_close(out_w["loss_actor"].detach(), (w / w.max() * -q).mean(), rtol=1e-5, atol=1e-6)
+
+
+def test_weighted_losses_rejects_an_unknown_mode():
+    with pytest.raises(ValueError, match="weighted_losses='actor'"):
+        build("sac", **{"replay.weighted_losses": "actor"})
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
 def test_critic_loss_is_mean_of_max_normalised_weights_times_per_sample_loss(variant):
     """loss_value = mean_i(w_i / max_j w_j * l_i) (Schaul et al. 2016 Alg. 1 line 10), not torchrl's
     self-normalised sum(w l) / sum(w); l_i recomputed here from the targets and the critic."""

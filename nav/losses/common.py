@@ -20,6 +20,10 @@ def normalise_priority_weight(weights: torch.Tensor) -> torch.Tensor:
     return weights / weights.max().clamp_min(torch.finfo(weights.dtype).tiny)
 
 
+#: which loss terms the PER importance weights scale (``replay.weighted_losses``)
+WEIGHTED_LOSSES = ("critic", "all")
+
+
 class CriticPriorityWeightMixin:
     """PER importance weights on the critic loss only, as in Schaul et al. 2016 (Alg. 1 line 13: the weights
     scale the TD error of the Q update, "Delta <- Delta + w_j delta_j grad Q") and D4PG (Barth-Maron et al.
@@ -36,16 +40,25 @@ class CriticPriorityWeightMixin:
     How: torchrl's losses read the weights through ``_maybe_get_priority_weight`` inside every loss term.
     Here it returns ``None`` (an unweighted ``_reduce_loss``) except inside ``critic_weighting()``, which the
     critic losses enter (``NavDDPGLoss.loss_value``, ``NavSACLoss.qvalue_v2_loss``); our own critic losses call
-    ``critic_priority_weight`` directly. ``_reduce_loss`` with weights computes mean(w l).
+    ``critic_priority_weight`` directly, and our actor terms ``_maybe_get_priority_weight``. ``_reduce_loss``
+    with weights computes mean(w l).
+
+    ``weighted_losses = "all"`` (``replay.weighted_losses``; an ablation, not the paper's references) weights the
+    actor, alpha and pre-tanh terms the same way, mean(w l) with the same normalised weights: with beta = 1 every
+    loss's expected gradient is then the uniform replay's.
     """
 
     _critic_weighting: bool = False
+    weighted_losses: str = "critic"
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args, weighted_losses: str = "critic", **kwargs):
         super().__init__(*args, **kwargs)
         # an instance attribute from the start: torch.compile guards on the instance dict, and setting it only at
         # the first critic_weighting() would recompile the loss at the second update
         self._critic_weighting = False
+        if weighted_losses not in WEIGHTED_LOSSES:
+            raise ValueError(f"replay.weighted_losses={weighted_losses!r} is not one of {WEIGHTED_LOSSES}")
+        self.weighted_losses = weighted_losses
 
     @contextlib.contextmanager
     def critic_weighting(self):
@@ -62,7 +75,8 @@ class CriticPriorityWeightMixin:
         return None if weights is None else normalise_priority_weight(weights)
 
     def _maybe_get_priority_weight(self, tensordict: TensorDictBase) -> torch.Tensor | None:
-        return self.critic_priority_weight(tensordict) if self._critic_weighting else None
+        weighted = self._critic_weighting or self.weighted_losses == "all"
+        return self.critic_priority_weight(tensordict) if weighted else None
 
     def _reduce_loss(self, loss, tensordict=None, *, mask=None, reduction=None, weights=None):
         """torchrl's reduction of ``w * loss`` with no weights: "mean" gives mean_i(w_i l_i) (Schaul et al.)."""
@@ -102,7 +116,8 @@ def actor_preactivation(loss, td: TensorDictBase) -> torch.Tensor:
 
 def preact_penalty(loss, tensordict: TensorDictBase, pre: torch.Tensor | None = None) -> torch.Tensor:
     """``loss.preact_l2 * mean_i ||x_i||^2`` of a deterministic actor's pre-tanh output x (unweighted, like the
-    actor loss: PER weights correct the critic only, ``CriticPriorityWeightMixin``).
+    actor loss: PER weights correct the critic only, ``CriticPriorityWeightMixin``, unless
+    ``weighted_losses="all"``).
 
     Why: the actor maximises Q(s, tanh(x)); wherever the critic's dQ/da is still positive at the box edge, x
     grows without bound, tanh saturates and its gradient vanishes, so the actor can no longer move even when
@@ -113,4 +128,5 @@ def preact_penalty(loss, tensordict: TensorDictBase, pre: torch.Tensor | None = 
     """
     if pre is None:
         pre = actor_preactivation(loss, tensordict.select(*loss.actor_in_keys, strict=False).detach())
-    return loss._reduce_loss(loss.preact_l2 * pre.pow(2).sum(-1), tensordict=tensordict)
+    return loss._reduce_loss(loss.preact_l2 * pre.pow(2).sum(-1), tensordict=tensordict,
+                             weights=loss._maybe_get_priority_weight(tensordict))

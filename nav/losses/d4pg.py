@@ -80,8 +80,9 @@ class D4PGLoss(CriticPriorityWeightMixin, LossModule):
         reduction: str = "mean",
         use_prioritized_weights: str | bool = "auto",
         preact_l2: float = 0.0,
+        weighted_losses: str = "critic",
     ) -> None:
-        super().__init__()
+        super().__init__(weighted_losses=weighted_losses)
         self.preact_l2 = float(preact_l2)
         self.use_prioritized_weights = use_prioritized_weights
         self.reduction = reduction
@@ -178,7 +179,8 @@ class D4PGLoss(CriticPriorityWeightMixin, LossModule):
         else:
             logits = self._logits(td, self.actor_network_params, self._cached_detached_value_params, True)
         q = (logits.softmax(-1) * self.support).sum(-1)  # [B] expected return sum_j z_j p_j
-        loss = self._reduce_loss(-q, tensordict=tensordict)  # plain mean: PER weights are the critic's
+        # plain mean (PER weights are the critic's) unless weighted_losses="all"
+        loss = self._reduce_loss(-q, tensordict=tensordict, weights=self._maybe_get_priority_weight(tensordict))
         if self.preact_l2 > 0:  # keeps tanh out of saturation (nav.losses.common.preact_penalty)
             loss = loss + preact_penalty(self, tensordict, pre)
         return loss, {}

@@ -159,8 +159,9 @@ class DSACLoss(NavSACLoss):
         td_q.set(self.tensor_keys.action, action)
         q = self._value(self._critic_out(td_q, self._cached_detached_qvalue_params)).min(0).values  # [B]
         loss_actor = self._alpha * log_prob - q
-        # plain mean: PER weights are the critic's
-        return self._reduce_loss(loss_actor, tensordict=tensordict), {"log_prob": log_prob.detach()}
+        # plain mean (PER weights are the critic's) unless weighted_losses="all"
+        weights = self._maybe_get_priority_weight(tensordict)
+        return self._reduce_loss(loss_actor, tensordict=tensordict, weights=weights), {"log_prob": log_prob.detach()}
 
     def qvalue_v2_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
         if self.variant == "quantile":

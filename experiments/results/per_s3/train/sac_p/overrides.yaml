@@ -1,0 +1,7 @@
+- scenario=s3
+- seed=0
+- scenario.total_frames=30000
+- eval.every_frames=0
+- collector.learner_threads=1
+- progress=false
+- agent=sac_p
