@@ -7,3 +7,4 @@
 - agent=sac_p
 - replay.beta=1.0
 - replay.weighted_losses=all
+- scenario.total_frames=60000 (extended with resume=<run>, stop 14)

@@ -6,3 +6,4 @@
 - progress=false
 - agent=sac_p
 - replay.beta=1.0
+- scenario.total_frames=60000 (extended with resume=<run>, stop 14)
