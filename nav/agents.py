@@ -121,7 +121,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
     fli = float(fli) if fli else None  # null / 0: torch's default init
 
     # which losses the PER weights scale (nav.losses.common.CriticPriorityWeightMixin); inert without PER weights
-    weighted = str(_get(cfg.replay, "weighted_losses", "critic")) if "replay" in cfg else "critic"
+    weighted = str(_get(cfg.get("replay"), "weighted_losses", "critic"))
     exploration = None
     if algo in ("ddpg", "pddrl"):
         actor = make_deterministic_actor(obs_dim, act_dim, hidden, device, fli)

@@ -49,7 +49,6 @@ class CriticPriorityWeightMixin:
     """
 
     _critic_weighting: bool = False
-    weighted_losses: str = "critic"
 
     def __init__(self, *args, weighted_losses: str = "critic", **kwargs):
         super().__init__(*args, **kwargs)
