@@ -23,7 +23,7 @@ transitions: Q(s, a) of up to 20 000 stored rows, by distance to the goal, the s
 possible return (+200: a goal is the only positive reward, and it ends the episode), and Q on the rows whose
 n-step window ends at a goal, whose target is exactly their reward (~196-200, no bootstrap). A critic that
 values the states just outside the goal radius above the goal itself makes orbiting the goal better than
-reaching it, by its own account ("a value bubble": README, S2-S4).
+reaching it, by its own account ("a value bubble": experiments/FINDINGS.md, S2-S4).
 """
 
 from __future__ import annotations

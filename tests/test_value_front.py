@@ -1,4 +1,4 @@
-"""experiments/value_front.py: the distance the goal's value has reached (README, "Where S1 fails")."""
+"""experiments/value_front.py: the distance the goal's value has reached (experiments/FINDINGS.md, "Where the S1 evaluation fails")."""
 
 from __future__ import annotations
 

@@ -62,7 +62,7 @@ class DSACLoss(NavSACLoss):
     target_min: "elementwise" | "mean" (quantile); tau_b (gaussian, sigma-bar rate); bound_xi (gaussian, 3);
     target_clip: None | (lo, hi): clamp the quantile targets y_j to [lo, hi] (quantile; not in the paper: the
     return bounds that PDDRL's categorical support [-20, 200] imposes, as a remedy to test for the S3 value bubble
-    of the README, where the critic values the states next to a goal above the goal's +200).
+    of experiments/FINDINGS.md, where the critic values the states next to a goal above the goal's +200).
     """
 
     def __init__(
@@ -117,7 +117,7 @@ class DSACLoss(NavSACLoss):
         """SACLoss.forward plus "pred_value" / "target_value": the batch means of the critics' expected return and
         of its target (``nav.agents`` logs them as q_mean / target_q_mean). SACLoss drops the critic loss's
         metadata, so the critic loss leaves them in ``_value_stats``. They make a critic that drifts above the
-        largest possible return (+200 at the goal) visible in metrics.csv (README: "S3: a value bubble")."""
+        largest possible return (+200 at the goal) visible in metrics.csv (experiments/FINDINGS.md: "a value bubble in PDSRL-P on S3")."""
         out = super().forward(tensordict)
         pred, target = self._value_stats
         out.set("pred_value", pred)

@@ -1,5 +1,0 @@
-- agent=ddpg
-- scenario=s2
-- seed=0
-- collector.learner_threads=1
-- progress=false

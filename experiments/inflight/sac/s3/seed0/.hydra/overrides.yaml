@@ -1,0 +1,5 @@
+- agent=sac
+- scenario=s3
+- seed=0
+- collector.learner_threads=1
+- progress=false
