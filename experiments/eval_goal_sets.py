@@ -4,10 +4,10 @@ drawn like training goals (uniform in the goal region, >= 0.3 m from obstacles),
 Usage: python experiments/eval_goal_sets.py <run dir or .pt> [--sets 3] [--trials 5] [--scenario s1]
 
 Why: the S1 runs of the SAC family train to 70-80 % success on their own goals and score 0-25 % in the final
-evaluation (experiments/FINDINGS.md, "Where the S1 evaluation fails"). If the policy also fails on random training-like targets from the start
-pose, the gap is between training episodes (which start wherever the last goal left the robot, ``env.after_goal:
-stay``) and evaluation trials (which all start at the start pose); if it succeeds there, the corner targets are
-the hard part. One JSON line per target set, then a summary line.
+evaluation (experiments/FINDINGS.md, "Where the S1 evaluation fails"). If the policy also fails on random
+training-like targets from the start pose, the gap is between training episodes (which start wherever the last
+goal left the robot, ``env.after_goal: stay``) and evaluation trials (which all start at the start pose); if it
+succeeds there, the corner targets are the hard part. One JSON line per target set, then a summary line.
 """
 
 from __future__ import annotations

@@ -1,4 +1,6 @@
-"""Continue a run's learner offline: U more updates on its own replay, no new data (experiments/FINDINGS.md, "a value bubble").
+"""Continue a run's learner offline: U more updates on its own replay, no new data.
+
+(experiments/FINDINGS.md, "a value bubble")
 
 Usage: python experiments/offline_continue.py <run dir> [--updates 4000] [--sampling per|uniform]
                                               [--precision bf16|fp32] [--every 500]

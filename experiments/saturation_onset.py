@@ -1,4 +1,6 @@
-"""When does a DDPG-family actor saturate, and is the critic's action gradient the cause? (issue 13, experiments/FINDINGS.md)
+"""When does a DDPG-family actor saturate, and is the critic's action gradient the cause?
+
+(issue 13, experiments/FINDINGS.md)
 
 Usage: python experiments/saturation_onset.py [--agents ddpg pddrl] [--scenario s3] [--seeds 0 1 2]
                                              [--frames 1200] [--updates 1000] [--every 25] [--actor-delay 0]

@@ -1,4 +1,7 @@
-"""The coherence measure of experiments/saturation_onset.py (experiments/FINDINGS.md: why DDPG-family actors saturate)."""
+"""The coherence measure of experiments/saturation_onset.py.
+
+(experiments/FINDINGS.md: why DDPG-family actors saturate)
+"""
 
 import sys
 from pathlib import Path

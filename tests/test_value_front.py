@@ -1,4 +1,7 @@
-"""experiments/value_front.py: the distance the goal's value has reached (experiments/FINDINGS.md, "Where the S1 evaluation fails")."""
+"""experiments/value_front.py: the distance the goal's value has reached.
+
+(experiments/FINDINGS.md, "Where the S1 evaluation fails")
+"""
 
 from __future__ import annotations
 

@@ -17,7 +17,7 @@ n_cos: 64                  # cosine basis size of the cosine head
 kappa: 1.0                 # quantile Huber threshold (quantile variant)
 target_min: elementwise    # min over the twin target critics: elementwise per quantile | mean (critic with lower mean)
 target_clip: null          # [lo, hi]: clamp the quantile targets (not in the paper; [-20, 200] = PDDRL's support, a remedy
-                           # to test for the S3 value bubble, README "S2-S4 so far"); null = unclipped (the paper)
+                           # to test for the S3 value bubble, experiments/FINDINGS.md); null = unclipped (the paper)
 tau_b: 0.005               # moving-average rate of sigma-bar (gaussian variant, DSAC-T)
 bound_xi: 3.0              # target clipping bound b = xi * sigma-bar (gaussian variant, DSAC-T)
 log_std_min: -5.0          # lower bound of the actor's log-std (authors' -20 is a bug, SPEC §7)

@@ -117,7 +117,8 @@ class DSACLoss(NavSACLoss):
         """SACLoss.forward plus "pred_value" / "target_value": the batch means of the critics' expected return and
         of its target (``nav.agents`` logs them as q_mean / target_q_mean). SACLoss drops the critic loss's
         metadata, so the critic loss leaves them in ``_value_stats``. They make a critic that drifts above the
-        largest possible return (+200 at the goal) visible in metrics.csv (experiments/FINDINGS.md: "a value bubble in PDSRL-P on S3")."""
+        largest possible return (+200 at the goal) visible in metrics.csv (experiments/FINDINGS.md: "a value bubble
+        in PDSRL-P on S3")."""
         out = super().forward(tensordict)
         pred, target = self._value_stats
         out.set("pred_value", pred)
