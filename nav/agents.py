@@ -187,6 +187,7 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
             deactivate_vmap=not bool(_get(a, "vmap_critics", True)),
             batched_critics=bool(_get(a, "batched_critics", True)),
             weighted_losses=weighted,
+            target_clip=_get(a, "target_clip"),  # [lo, hi] or None; NavSACLoss validates it
         )
         if algo == "sac":
             critic = make_critic(obs_dim, act_dim, hidden, 1, device, fli)
@@ -208,7 +209,6 @@ def make_agent(cfg: DictConfig, action_spec, device="cpu", obs_dim: int | None =
                 target_min=str(_get(a, "target_min", "elementwise")),
                 tau_b=float(_get(a, "tau_b", 0.005)),
                 bound_xi=float(_get(a, "bound_xi", 3.0)),
-                target_clip=_get(a, "target_clip"),  # [lo, hi] or None; DSACLoss validates it
                 **sac_kwargs,
             )
         groups = {"actor": loss.actor_network_params, "critic": loss.qvalue_network_params}

@@ -500,12 +500,44 @@ def test_quantile_target_clip_bounds_the_targets_and_only_them():
     torch.testing.assert_close(yc[inside], y[inside])
 
 
+def test_sac_target_clip_bounds_the_target_the_critic_regresses_onto():
+    """agent.target_clip for the scalar SAC critic (off by default): loss_qvalue on raw rewards with the clamp
+    equals loss_qvalue without it on rewards clamped by hand (terminal rows: the target is the reward), and the
+    bootstrapped targets inside [lo, hi] are unchanged."""
+    agent = build("sac", final_layer_init=None)
+    loss = agent.loss_module
+    assert loss.target_clip is None  # the paper's default
+    td = random_batch(64, terminated=torch.ones(64, 1, dtype=torch.bool))
+    td["next", "reward"] = torch.linspace(-40.0, 240.0, 64).unsqueeze(-1)  # beyond both bounds at the ends
+    clamped = td.clone()
+    clamped["next", "reward"] = td["next", "reward"].clamp(-20.0, 200.0)
+    torch.manual_seed(0)
+    ref = loss(clamped.clone())["loss_qvalue"]
+    torch.manual_seed(0)
+    raw = loss(td.clone())["loss_qvalue"]
+    loss.target_clip = (-20.0, 200.0)
+    torch.manual_seed(0)
+    clipped = loss(td.clone())["loss_qvalue"]
+    torch.testing.assert_close(clipped, ref)
+    assert (raw - clipped).abs() > 1.0  # the clamp changed what the critic regresses onto
+    boot = random_batch(64)  # non-terminal: y = r + gamma (min Q' - alpha log pi'), all well inside the bounds
+    loss.target_clip = None
+    y = critic_target(agent, boot)
+    loss.target_clip = (-20.0, 200.0)
+    torch.testing.assert_close(critic_target(agent, boot), y)
+
+
 def test_target_clip_is_validated():
     with pytest.raises(ValueError, match="lo < hi"):
         build("pdsrl", target_clip=[200.0, -20.0])
     with pytest.raises(ValueError, match="quantile variant"):
         build("pdsrl-gaussian", target_clip=[-20.0, 200.0])
     assert build("pdsrl", target_clip=[-20, 200]).loss_module.target_clip == (-20.0, 200.0)
+    with pytest.raises(ValueError, match="lo < hi"):
+        build("sac", target_clip=[1.0, 1.0])
+    with pytest.raises(ValueError, match="two numbers"):
+        build("sac", target_clip="200")
+    assert build("sac", target_clip=[-20, 200]).loss_module.target_clip == (-20.0, 200.0)
 
 
 # ------------------------------------------------------------------------------- batched twin critics

@@ -76,7 +76,6 @@ class DSACLoss(NavSACLoss):
         target_min: str = "elementwise",
         tau_b: float = 0.005,
         bound_xi: float = 3.0,
-        target_clip: tuple[float, float] | None = None,
         **kwargs,
     ) -> None:
         if variant not in ("quantile", "gaussian"):
@@ -84,20 +83,14 @@ class DSACLoss(NavSACLoss):
         if target_min not in ("elementwise", "mean"):
             raise ValueError(f"unknown target_min {target_min!r}: expected 'elementwise' or 'mean'")
         kwargs.setdefault("num_qvalue_nets", 2)
-        super().__init__(actor_network, qvalue_network, **kwargs)
+        super().__init__(actor_network, qvalue_network, **kwargs)  # sets self.target_clip (NavSACLoss)
         self.variant = variant
         self.kappa = float(kappa)
         self.target_min = target_min
         self.tau_b = float(tau_b)
         self.bound_xi = float(bound_xi)
-        if target_clip is not None:
-            lo, hi = (float(x) for x in target_clip)
-            if not lo < hi:
-                raise ValueError(f"target_clip={list(target_clip)}: expected [lo, hi] with lo < hi")
-            if variant != "quantile":
-                raise ValueError(f"target_clip is for the quantile variant, not variant={variant!r}")
-            target_clip = (lo, hi)
-        self.target_clip = target_clip
+        if self.target_clip is not None and variant != "quantile":  # validated by NavSACLoss
+            raise ValueError(f"target_clip is for the quantile variant, not variant={variant!r}")
         device = self.log_alpha.device
         self.register_buffer("taus", quantile_fractions(num_quantiles, device))
         # DSAC-T's sigma-bar per critic; -1 = not initialised (a std is > 0; the first batch sets it). Not NaN:
