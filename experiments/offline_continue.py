@@ -5,6 +5,7 @@
 Usage: python experiments/offline_continue.py <run dir> [--updates 4000] [--sampling per|uniform]
                                               [--precision bf16|fp32] [--every 500]
                                               [--override agent.target_clip=[-20,200] ...]
+                                              [--eval-trials 5]
 
 Loads ``checkpoints/last.pt`` (it must hold the replay: ``checkpoint.save_replay``), with its weights, targets,
 optimiser state and PER priorities, and runs ``nav.agents.update`` as ``nav.train`` does, without collecting.
@@ -13,7 +14,9 @@ the Adam kernels can differ from the run's; ``--override KEY=VALUE`` (OmegaConf 
 the run's config before the agent is built, e.g. a loss option to try on the same state. Every ``--every`` updates it prints, on a fixed probe of 4 096 stored
 rows, the critic's mean Q(s, a) per distance-to-goal bin and on the probe's terminal rows, and alpha. The question
 it answers: does the critic's drift continue on the data it already has (then it is the learner's dynamics, not
-the data collection), and does it depend on the sampling or the precision? The last line is JSON.
+the data collection), and does it depend on the sampling or the precision? ``--eval-trials K`` (0 = off) also runs
+the deterministic policy through the SPEC §6 protocol at every trace point (K trials per target, the run's
+scenario, env knobs and seed): does the policy follow its critic? The last line is JSON.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ from experiments.ddpg_q_landscape import q_values  # noqa: E402
 from experiments.value_front import BINS  # noqa: E402
 from nav.agents import load_optimizer_state, make_agent, update  # noqa: E402
 from nav.checkpoint import load_checkpoint, resolve_checkpoint_path  # noqa: E402
+from nav.envs.knobs import train_env_knobs  # noqa: E402
+from nav.protocol import evaluate_policy  # noqa: E402
 from nav.replay import load_replay_state, make_replay_buffer  # noqa: E402
 
 
@@ -44,6 +49,8 @@ def main() -> None:
     ap.add_argument("--precision", choices=("bf16", "fp32"), default=None, help="default: the run's")
     ap.add_argument("--every", type=int, default=500)
     ap.add_argument("--override", action="append", default=[], help="KEY=VALUE on the run's config (repeatable)")
+    ap.add_argument("--eval-trials", type=int, default=0, help="trials per target of an evaluation at every trace "
+                    "point (0 = none)")
     a = ap.parse_args()
     torch.set_num_threads(1)
     ckpt = load_checkpoint(resolve_checkpoint_path(a.run, prefer=("last.pt",)))
@@ -68,6 +75,7 @@ def main() -> None:
     g = torch.Generator().manual_seed(1)
     probe = rb._storage[torch.randint(0, n, (4096,), generator=g)]
     dist, term = probe["observation"][:, 24], probe["next", "terminated"].squeeze(-1)
+    knobs = train_env_knobs(ckpt["cfg"])
 
     def stats() -> dict:
         with torch.no_grad():
@@ -77,6 +85,10 @@ def main() -> None:
         out["q_terminal_rows"] = round(float(q[term].mean()), 1) if term.any() else None
         alpha = getattr(agent.loss_module, "_alpha", None)
         out["alpha"] = None if alpha is None else round(float(alpha), 3)
+        if a.eval_trials > 0:
+            _, s = evaluate_policy(agent.policy_eval, cfg.scenario.name, trials_per_target=a.eval_trials,
+                                   seed=int(cfg.seed), **knobs)
+            out["eval"] = {k: s[k] for k in ("success", "collision", "timeout")}
         return out
 
     torch.manual_seed(0)
