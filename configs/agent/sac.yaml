@@ -12,7 +12,7 @@ vmap_critics: true         # evaluate the twin critics with torch.vmap (false = 
 batched_critics: true      # a plain MLP critic: the twin critics as baddbmm (nav/losses/critics.py) instead of vmap; same maths
 loss_function: l2          # critic regression loss: l2 | smooth_l1 | l1
 target_clip: null          # [lo, hi]: clamp the soft TD target (not in the paper; [-20, 200] = PDDRL's support, a remedy
-                           # to test for the S3 value bubble, experiments/FINDINGS.md "SAC on S2 and S3"); null = the paper
+                           # to test for the S3 value bubble, experiments/FINDINGS.md "SAC on S2-S4"); null = the paper
 log_std_min: -5.0          # lower bound of the actor's log-std (authors' -20 is a bug, SPEC §7)
 log_std_max: 2.0           # upper bound of the actor's log-std (authors' 200 is a bug, SPEC §7)
 alpha_init: 1.0            # initial entropy temperature

@@ -11,7 +11,7 @@ mean_i(w_i l_i) with w_i / max_j w_j over the batch, and loss_actor / loss_alpha
 alpha log pi') to [lo, hi]. Why: a goal is the only positive reward (+200) and it ends the episode, so no return
 exceeds 200 by more than the entropy bonus, yet uniform SAC on S3 (seed 0, 200 000 frames) ends with Q above 200
 on 47 % of its replay and ~320 next to the goals: staying near a goal is then worth more than entering it, and
-the policy stalls there (experiments/FINDINGS.md, "SAC on S2 and S3"). PDDRL's categorical support [-20, 200]
+the policy stalls there (experiments/FINDINGS.md, "SAC on S2-S4"). PDDRL's categorical support [-20, 200]
 imposes this bound by construction; ``[-20, 200]`` gives the scalar critic the same one.
 """
 
