@@ -1,6 +1,0 @@
-- agent=sac
-- scenario=s3
-- seed=0
-- collector.learner_threads=1
-- progress=false
-- resume=/work/nav_runs/table1/train/sac/s3/seed0
