@@ -465,12 +465,13 @@ def main(argv=None) -> int:
     # the evaluations of the runs that finished ran with them; stopping: export what finished, start nothing new
     failed = finished.get("eval_failed", []) + ([] if stopped else evaluate_all(evals, args.jobs))
     n = export_results(out, results)
-    # nothing finished yet (a first sweep stopped by its budget): no results, so no report, and not an error
-    rep = (subprocess.call([sys.executable, "-m", "nav.report", str(results), "--out", str(results / "report")])
-           if results.is_dir() else None)
+    # the packs before the report: a machine shut down mid-way loses only what can be regenerated from results/
     if args.stash:
         packed, size = update_stash(cells, out, Path(args.stash))
         print(f"[nav.paper] {packed} stopped run(s) packed into {args.stash} ({size / 1e6:.1f} MB)")
+    # nothing finished yet (a first sweep stopped by its budget): no results, so no report, and not an error
+    rep = (subprocess.call([sys.executable, "-m", "nav.report", str(results), "--out", str(results / "report")])
+           if results.is_dir() else None)
     states = [run_state(c.run_dir(out)) for c in cells]  # the runs' state on disk now (--skip-train trains none)
     print(f"[nav.paper] {states.count('done')}/{len(cells)} training runs done ({len(finished['done'])} this time); "
           f"{states.count('resume')} stopped with checkpoints, {states.count('new')} not started, "

@@ -222,3 +222,25 @@ def test_a_start_refused_by_another_sweeps_lock_is_not_a_crash(tmp_path):
     pool.start(cell, refused)
     wait(pool)
     assert pool.finished["crashed"] == [cell] and json.loads((run / "crashed.json").read_text())["exit_code"] == 2
+
+
+def test_the_stopped_runs_are_packed_before_the_report(tmp_path, monkeypatch):
+    """A machine shut down during the report (minutes, regenerated from results/ at any time) must not lose the
+    stopped runs: the packs come first (stop 18 lost two runs' checkpoints to the opposite order and an emptied
+    stash)."""
+    events = []
+    monkeypatch.setattr(paper, "update_stash", lambda *a, **k: events.append("stash") or (0, 0))
+
+    def report(cmd, *a, **k):
+        if "nav.report" not in cmd:
+            return 1  # the BBA evaluations --skip-train would run: failed, nothing trained
+        events.append("report")
+        raise KeyboardInterrupt  # the machine goes away during the report
+
+    monkeypatch.setattr(paper.subprocess, "call", report)
+    (tmp_path / "results").mkdir()
+    try:
+        paper.main(_args(tmp_path, "--skip-train", "--stash", str(tmp_path / "inflight")))
+    except KeyboardInterrupt:
+        pass
+    assert events == ["stash", "report"]
