@@ -53,9 +53,28 @@ def test_sweep_stops_at_budget_resumes_on_another_machine_and_skips_done(tmp_pat
     sweep, stash = tmp_path / "sweep", tmp_path / "inflight"
     run = sweep / "train" / "ddpg" / "s1" / "seed0"
     # 1. a budget far shorter than the run: it is stopped by SIGTERM and leaves a resumable checkpoint, packed
-    # nothing has finished, so there are no results and no report yet: that is not a failure
-    assert paper.main(_args(tmp_path, "--train-arg=collector.total_frames=200000", "--budget-hours", str(25 / 3600),
+    # nothing has finished, so there are no results and no report yet: that is not a failure.
+    # The sweep's clock jumps past its 1 h budget once the run has logged its first metrics row: a fixed budget in
+    # seconds would race the run's start-up (a loaded machine took over 25 s to import and build, and SIGTERM then
+    # came before anything existed to checkpoint)
+    import time as real_time
+
+    t0 = real_time.time()
+
+    class Clock:
+        def __getattr__(self, name):  # sleep, monotonic, strftime: the real ones
+            return getattr(real_time, name)
+
+        @staticmethod
+        def time():
+            rows = (run / "metrics.csv").read_text().count("\n") if (run / "metrics.csv").is_file() else 0
+            started = rows >= 2 or real_time.time() - t0 > 600  # never longer than 10 min, whatever happens
+            return real_time.time() + (7200.0 if started else 0.0)
+
+    monkeypatch.setattr(paper, "time", Clock())
+    assert paper.main(_args(tmp_path, "--train-arg=collector.total_frames=200000", "--budget-hours", "1",
                             "--stash", str(stash))) == 0
+    monkeypatch.setattr(paper, "time", real_time)
     assert paper.run_state(run) == "resume", (run / "train.log").read_text()[-3000:]
     assert not (tmp_path / "results" / "report").exists()
     stopped_at = load_checkpoint(run / "checkpoints" / "last.pt")["frames"]
