@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from test_train import TINY
 
 from nav import paper
@@ -258,8 +259,6 @@ def test_the_stopped_runs_are_packed_before_the_report(tmp_path, monkeypatch):
 
     monkeypatch.setattr(paper.subprocess, "call", report)
     (tmp_path / "results").mkdir()
-    try:
+    with pytest.raises(KeyboardInterrupt):
         paper.main(_args(tmp_path, "--skip-train", "--stash", str(tmp_path / "inflight")))
-    except KeyboardInterrupt:
-        pass
     assert events == ["stash", "report"]
