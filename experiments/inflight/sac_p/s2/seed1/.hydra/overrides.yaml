@@ -1,5 +1,0 @@
-- agent=sac_p
-- scenario=s2
-- seed=1
-- collector.learner_threads=1
-- progress=false
