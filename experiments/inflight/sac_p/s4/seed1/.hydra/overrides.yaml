@@ -1,5 +1,0 @@
-- agent=sac_p
-- scenario=s4
-- seed=1
-- collector.learner_threads=1
-- progress=false
