@@ -11,8 +11,8 @@ knobs, its lidar noise included) three ways:
 
 and reports the actor's std at the states the median policy visits (median over states, per action dimension),
 the fraction of those states where the policy is "bang-bang" (std > 1 and |loc| < std: most samples saturate
-at +-1 while tanh(loc) sits near the middle of the box), and the run's final alpha and entropy. Each mode also reports its success % per target. The last line
-per run is one JSON object.
+at +-1 while tanh(loc) sits near the middle of the box), and the run's final alpha and entropy. Each mode also
+reports its success % per target. The last line per run is one JSON object.
 """
 
 from __future__ import annotations
@@ -68,10 +68,11 @@ def last_metrics(run: Path) -> dict:
     return {k: float(r[k]) for k in ("alpha", "entropy", "episode_success_ma") if r.get(k)}
 
 
-def per_target_success(trials) -> dict:
-    """Success % per target, keyed "(x, y)": which targets a mode reaches, not only how many."""
-    by = trials.groupby(["target_x", "target_y"], sort=True)["outcome"]
-    return {f"({x:g}, {y:g})": round(100.0 * float((o == "goal").mean()), 1) for (x, y), o in by}
+def per_target_success(summary: dict) -> dict:
+    """Success % per target from ``nav.protocol.summarize``'s ``per_target``, keyed "(x, y)" in target order
+    (x, then y): which targets a mode reaches, not only how many."""
+    rows = sorted(summary["per_target"], key=lambda t: tuple(t["target"]))
+    return {"({:g}, {:g})".format(*t["target"]): round(t["success"], 1) for t in rows}
 
 
 def study(run: Path, trials_per_target: int) -> dict:
@@ -86,10 +87,10 @@ def study(run: Path, trials_per_target: int) -> dict:
     for name, module in (("median", TanhMean(rec, "median")), ("mean", TanhMean(net, "mean")),
                          ("sample", Sampled(net))):
         policy = TensorDictModule(module, in_keys=["observation"], out_keys=["action"])
-        trials, s = evaluate_policy(policy, cfg.scenario.name, trials_per_target=trials_per_target,
-                                    seed=int(cfg.seed), **knobs)
+        _, s = evaluate_policy(policy, cfg.scenario.name, trials_per_target=trials_per_target, seed=int(cfg.seed),
+                               **knobs)
         out[name] = {k: s[k] for k in ("success", "collision", "timeout")}
-        out[name]["success_per_target"] = per_target_success(trials)
+        out[name]["success_per_target"] = per_target_success(s)
     with torch.no_grad():
         obs = torch.cat(rec.seen)
         loc, std = net(obs)
