@@ -24,7 +24,9 @@ last one stopped:
 
 ``--budget-hours H`` starts no training run that could not usefully begin before the deadline and, at the
 deadline, sends SIGTERM to the runs in flight: each writes ``checkpoints/last.pt`` (with its replay) and exits,
-to be resumed by the next invocation. ``--jobs N`` runs N trainings side by side; each learner's threads follow the
+to be resumed by the next invocation. ``--grace-minutes M`` lets a run finish past the deadline when its own pace
+says it ends (final evaluation included) within M minutes of it; the others are stopped at the deadline as before,
+and whatever still runs at deadline + M is stopped too. ``--jobs N`` runs N trainings side by side; each learner's threads follow the
 load (``collector.learner_threads: auto``: 1 each with 2 jobs on 2 cores, which gets more runs per hour than one
 2-thread run, README). Progress: cells done / total and an estimate of the time left from the measured seconds per frame.
 """
@@ -67,6 +69,9 @@ PRIOR_S_PER_FRAME = {"ddpg": 0.015, "pddrl": 0.015, "sac": 0.03, "pdsrl": 0.045}
 INTERRUPTED = 128 + signal.SIGTERM
 #: no training run is started closer than this to the --budget-hours deadline (it would only start and stop)
 START_MARGIN_S = 120.0
+#: --grace-minutes: the time a run takes after its last frame (final evaluation, export, checkpoint), an upper bound
+#: of what was measured here (8-10 s for 100 trials on S2; more on a loaded machine)
+FINISH_S = 300.0
 
 
 @dataclass(frozen=True)
@@ -167,6 +172,19 @@ def frames_left(run: Path, budget: int) -> int:
         return budget
 
 
+def seconds_to_finish(run: Path, budget: int) -> float:
+    """The time ``run`` needs to reach ``budget`` frames at the pace of its current segment (``sps`` of the last
+    metrics row), plus :data:`FINISH_S`; infinite when it has not logged a row yet."""
+    m = run / "metrics.csv"
+    try:
+        lines = m.read_text().splitlines()
+        head, last = lines[0].split(","), lines[-1].split(",")
+        frames, sps = float(last[head.index("frames")]), float(last[head.index("sps")])
+    except (OSError, IndexError, ValueError):
+        return float("inf")
+    return max(budget - frames, 0) / sps + FINISH_S if sps > 0 else float("inf")
+
+
 def budget_of(scenario: str, quick: bool) -> int:
     return 2000 if quick else (30_000 if scenario == "s1" else 200_000)
 
@@ -178,7 +196,7 @@ class Jobs:
         self.out, self.jobs, self.deadline = out, max(1, jobs), deadline
         self.running: dict[Cell, tuple[subprocess.Popen, float, object]] = {}
         self.finished: dict[str, list[Cell]] = {"done": [], "crashed": [], "interrupted": [], "elsewhere": []}
-        self.stopping = False
+        self.stopping: set[Cell] = set()  # SIGTERM sent: ending now is an interruption, whatever the exit code
 
     def start(self, cell: Cell, cmd: list[str]) -> None:
         run = cell.run_dir(self.out)
@@ -201,7 +219,7 @@ class Jobs:
             run = cell.run_dir(self.out)
             if rc == 0 and (run / "summary.json").is_file():
                 self.finished["done"].append(cell)
-            elif rc == INTERRUPTED or self.stopping:
+            elif rc == INTERRUPTED or cell in self.stopping:
                 self.finished["interrupted"].append(cell)
             elif is_locked(run):  # nav.train refused it: another sweep took the run since it was checked. Not a crash
                 self.finished["elsewhere"].append(cell)
@@ -212,19 +230,21 @@ class Jobs:
             ended.append(cell)
         return ended
 
-    def stop_all(self, grace_s: float = 180.0) -> None:
-        """SIGTERM every run (each checkpoints and exits); SIGKILL what is left after ``grace_s``. A second SIGTERM
-        meanwhile is ignored: this must finish, or the runs would outlive the sweep."""
-        self.stopping = True
+    def stop_all(self, grace_s: float = 180.0, cells=None) -> None:
+        """SIGTERM every run, or those in ``cells`` (each checkpoints and exits); SIGKILL what is left of them after
+        ``grace_s``. A second SIGTERM meanwhile is ignored: this must finish, or the runs would outlive the sweep."""
+        stop = set(self.running if cells is None else cells) & set(self.running)
+        self.stopping |= stop
         previous = signal.signal(signal.SIGTERM, signal.SIG_IGN)
         try:
-            for p, _, _ in self.running.values():
-                p.send_signal(signal.SIGTERM)
+            for cell in stop:
+                self.running[cell][0].send_signal(signal.SIGTERM)
             t0 = time.monotonic()
-            while self.running and time.monotonic() - t0 < grace_s:
+            while stop & set(self.running) and time.monotonic() - t0 < grace_s:
                 self.poll()
                 time.sleep(0.5)
-            for p, _, _ in self.running.values():
+            for cell in stop & set(self.running):
+                p = self.running[cell][0]
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGKILL)
                 p.wait(timeout=10)
@@ -234,9 +254,11 @@ class Jobs:
 
 
 def train_all(cells, out: Path, *, jobs: int, threads, deadline: float | None, quick: bool, train_args,
-              retry_crashed: bool, evals=()) -> dict[str, list[Cell]]:
+              retry_crashed: bool, evals=(), grace_s: float = 0.0) -> dict[str, list[Cell]]:
     """Train ``cells``, ``jobs`` at a time. A run that finishes has its evaluations in ``evals`` (those that need
-    its model: Table II) run at once: its model lives only in this sweep directory, which a later machine lacks."""
+    its model: Table II) run at once: its model lives only in this sweep directory, which a later machine lacks.
+    At ``deadline`` the runs are stopped with checkpoints, except those that :func:`seconds_to_finish` says end
+    by ``deadline + grace_s``: those go on (nothing new starts), and are stopped if they still run then."""
     states = {c: run_state(c.run_dir(out), retry_crashed) for c in cells}
     todo = [c for c in cells if states[c] in ("new", "resume")]  # "running": another sweep has it
     done0 = sum(s == "done" for s in states.values())
@@ -245,6 +267,7 @@ def train_all(cells, out: Path, *, jobs: int, threads, deadline: float | None, q
     bar = tqdm(total=len(cells), initial=done0, unit="run", desc="nav.paper train", dynamic_ncols=True)
     # The postfix (ETA) is redrawn each second on a terminal, every 5 minutes into a log file (a line a second there).
     redraw_s, last_draw = (1.0 if sys.stderr.isatty() else 300.0), 0.0
+    graced = False  # the deadline's decision (which runs to stop, which to let finish) is taken once
 
     def eta() -> float:
         left = sum(frames_left(c.run_dir(out), budget_of(c.scenario, quick)) * spf[c.approach.removesuffix("_p")]
@@ -254,10 +277,19 @@ def train_all(cells, out: Path, *, jobs: int, threads, deadline: float | None, q
     try:
         while todo or pool.running:
             now = time.time()
-            if deadline is not None and now >= deadline:
-                tqdm.write(f"[nav.paper] budget reached: stopping {len(pool.running)} run(s) with checkpoints")
+            if deadline is not None and now >= deadline + grace_s:
+                if pool.running:
+                    tqdm.write(f"[nav.paper] budget reached: stopping {len(pool.running)} run(s) with checkpoints")
                 pool.stop_all()
                 break
+            if deadline is not None and now >= deadline and not graced:
+                graced = True
+                late = [c for c in pool.running
+                        if now + seconds_to_finish(c.run_dir(out), budget_of(c.scenario, quick)) > deadline + grace_s]
+                tqdm.write(f"[nav.paper] budget reached: stopping {len(late)} run(s) with checkpoints"
+                           + (f", {len(pool.running) - len(late)} let finish within the {grace_s / 60:.0f} min grace"
+                              if grace_s else ""))
+                pool.stop_all(cells=late)
             while todo and len(pool.running) < pool.jobs and (deadline is None or deadline - now > START_MARGIN_S):
                 cell = todo.pop(0)
                 # checked again: another sweep on the same --out may have started, stopped, finished or crashed it
@@ -419,6 +451,8 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", default="auto",
                     help="collector.learner_threads of every run (default auto: follows the load, nav/threads.py)")
     ap.add_argument("--budget-hours", type=float, default=None, help="stop cleanly (checkpointed) after H hours")
+    ap.add_argument("--grace-minutes", type=float, default=0.0,
+                    help="at the --budget-hours deadline, let a run finish whose pace says it ends within M minutes")
     ap.add_argument("--skip-train", action="store_true", help="only evaluate, export and report")
     ap.add_argument("--retry-crashed", action="store_true", help="run again the runs that left crashed.json")
     ap.add_argument("--train-arg", action="append", default=[], help="extra Hydra override for every training run")
@@ -460,7 +494,8 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, _raise_interrupt)
     if not args.skip_train:
         finished = train_all(cells, out, jobs=args.jobs, threads=threads, deadline=deadline, quick=args.quick,
-                             train_args=args.train_arg, retry_crashed=args.retry_crashed, evals=evals)
+                             train_args=args.train_arg, retry_crashed=args.retry_crashed, evals=evals,
+                             grace_s=60 * args.grace_minutes)
     stopped = bool(finished.get("stopped_by_signal")) or (deadline is not None and time.time() >= deadline)
     # the evaluations of the runs that finished ran with them; stopping: export what finished, start nothing new
     failed = finished.get("eval_failed", []) + ([] if stopped else evaluate_all(evals, args.jobs))

@@ -172,6 +172,39 @@ def test_a_finished_run_is_evaluated_at_once_even_when_the_budget_stops_the_swee
     assert calls == [["seed0_t3", "seed0_t25"]]  # the fast run's two Table II evaluations, nothing of the slow one
 
 
+def test_grace_lets_a_run_its_pace_says_ends_soon_finish_and_stops_the_rest(tmp_path, monkeypatch):
+    """--grace-minutes: at the deadline, the run 10 frames from its end goes on and finishes; the run far from
+    its end is stopped then; a run whose pace promised an end it does not keep is stopped at deadline + grace."""
+    import sys
+    import time
+
+    out = tmp_path / "sweep"
+    near, liar, far = paper.Cell("pdsrl_p", "s2", 0), paper.Cell("pdsrl_p", "s3", 0), paper.Cell("pdsrl_p", "s4", 0)
+    for cell, frames in ((near, 199_990), (liar, 199_990), (far, 0)):
+        cell.run_dir(out).mkdir(parents=True)
+        (cell.run_dir(out) / "metrics.csv").write_text(f"frames,updates,sps\n{frames},0,10.0\n")
+
+    def fake_train(cell, out, **kw):  # each writes the time it got SIGTERM; near ends 4 s after the deadline
+        run = cell.run_dir(out)
+        code = (f"import pathlib, signal, sys, time\n"
+                f"signal.signal(signal.SIGTERM, lambda *a: (pathlib.Path({str(run / 'term')!r})"
+                f".write_text(repr(time.time())), sys.exit(143)))\n"
+                + (f"time.sleep(6); pathlib.Path({str(run / 'summary.json')!r}).write_text('{{}}')"
+                   if cell == near else "time.sleep(60)"))
+        return [sys.executable, "-c", code]
+
+    monkeypatch.setattr(paper, "train_command", fake_train)
+    monkeypatch.setattr(paper, "START_MARGIN_S", 0.0)
+    monkeypatch.setattr(paper, "FINISH_S", 0.0)
+    deadline, grace = time.time() + 2, 10.0
+    finished = paper.train_all([near, liar, far], out, jobs=3, threads=1, deadline=deadline, quick=False,
+                               train_args=(), retry_crashed=False, grace_s=grace)
+    assert finished["done"] == [near] and sorted(finished["interrupted"], key=str) == sorted([liar, far], key=str)
+    assert not (near.run_dir(out) / "term").exists()
+    t_far, t_liar = (float((c.run_dir(out) / "term").read_text()) for c in (far, liar))
+    assert deadline <= t_far < deadline + grace / 2 and t_liar >= deadline + grace
+
+
 def test_an_adopted_run_exports_to_other_results_without_its_checkpoint(tmp_path):
     """A finished run taken back from results (no checkpoint) keeps its exported actor when the sweep exports to
     another results dir: it is copied, not re-exported from a checkpoint the run no longer has."""
