@@ -161,28 +161,32 @@ def seconds_per_frame(out: Path) -> dict[str, float]:
     return {**PRIOR_S_PER_FRAME, **{k: sum(v) / len(v) for k, v in acc.items()}}
 
 
-def frames_left(run: Path, budget: int) -> int:
-    m = run / "metrics.csv"
-    if not m.is_file():
-        return budget
-    lines = m.read_text().splitlines()
+def last_row(run: Path) -> dict[str, float]:
+    """The run's last ``metrics.csv`` row (its numeric columns), or {} when it has none yet."""
     try:
-        return max(budget - int(float(lines[-1].split(",")[0])), 0) if len(lines) > 1 else budget
-    except ValueError:
-        return budget
+        lines = (run / "metrics.csv").read_text().splitlines()
+    except OSError:
+        return {}
+    if len(lines) < 2:
+        return {}
+    row = {}
+    # strict=False: a row being written may still be short; its missing columns are simply absent
+    for k, v in zip(lines[0].split(","), lines[-1].split(","), strict=False):
+        with contextlib.suppress(ValueError):
+            row[k] = float(v)
+    return row
+
+
+def frames_left(run: Path, budget: int) -> int:
+    frames = last_row(run).get("frames")
+    return budget if frames is None else max(budget - int(frames), 0)
 
 
 def seconds_to_finish(run: Path, budget: int) -> float:
     """The time ``run`` needs to reach ``budget`` frames at the pace of its current segment (``sps`` of the last
     metrics row), plus :data:`FINISH_S`; infinite when it has not logged a row yet."""
-    m = run / "metrics.csv"
-    try:
-        lines = m.read_text().splitlines()
-        head, last = lines[0].split(","), lines[-1].split(",")
-        frames, sps = float(last[head.index("frames")]), float(last[head.index("sps")])
-    except (OSError, IndexError, ValueError):
-        return float("inf")
-    return max(budget - frames, 0) / sps + FINISH_S if sps > 0 else float("inf")
+    sps = last_row(run).get("sps", 0.0)
+    return frames_left(run, budget) / sps + FINISH_S if sps > 0 else float("inf")
 
 
 def budget_of(scenario: str, quick: bool) -> int:
