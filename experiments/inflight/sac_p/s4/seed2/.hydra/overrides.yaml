@@ -1,5 +1,0 @@
-- agent=sac_p
-- scenario=s4
-- seed=2
-- collector.learner_threads=1
-- progress=false
