@@ -19,6 +19,7 @@ eval:                     # the paper's fifth agent: deterministic policy on the
   trials_per_target: 5    # periodic evaluation: 4 targets x 5 = 20 trials (the lidar noise makes trials differ)
   final_trials_per_target: 25   # the final evaluation at the end of training (paper protocol: 4 x 25 = 100)
   background: true        # run periodic evaluations in a background thread, off the learner's critical path
+  keep_policies: best     # none | best | all: keep the weights each periodic evaluation tested in eval_policies/ (best.pt = highest success; all: + frames_<N>.pt), to replay a gap between it and the final evaluation (nav.checkpoint.EvalPolicyKeeper)
 
 checkpoint:
   every_frames: 5000      # write checkpoints/last.pt (atomically) every this many frames

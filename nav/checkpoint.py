@@ -7,7 +7,10 @@ A checkpoint file is ``MAGIC`` (8 bytes), the SHA-256 of the payload (32 bytes),
      "frames": 12000, "updates": 11000, "state": {"loss": ..., "optim": {...}},
      "rng": {...}, "episodes": {...}, "last_eval": {...} | None, "replay": {...} | None}
 
-A run directory holds ``.hydra/config.yaml``, ``metrics.csv`` and ``checkpoints/{last,final}.pt``.
+A run directory holds ``.hydra/config.yaml``, ``metrics.csv``, ``checkpoints/{last,final}.pt`` and
+``eval_policies/`` (the policy weights of the periodic evaluations, :class:`EvalPolicyKeeper`). Such a policy
+snapshot has the same header and ``"kind": "policy"``, ``"state": {"policy": ...}`` and the ``"eval"`` summary of
+the evaluation that tested it; it evaluates and exports like ``final.pt`` but cannot be resumed from.
 """
 
 from __future__ import annotations
@@ -92,6 +95,17 @@ def resolve_checkpoint_path(path: str | Path, prefer: tuple[str, ...] = ("final.
     return p
 
 
+#: the run-dir subdirectories that hold checkpoints (training) and policy snapshots (EvalPolicyKeeper)
+CHECKPOINT_DIRS = ("checkpoints", "eval_policies")
+
+
+def run_dir_of(path: str | Path) -> Path:
+    """The run directory of a checkpoint file (``<run>/checkpoints/final.pt``, ``<run>/eval_policies/best.pt``),
+    or the file's own directory for a ``.pt`` elsewhere."""
+    p = Path(path)
+    return p.parent.parent if p.parent.name in CHECKPOINT_DIRS else p.parent
+
+
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
     """Load and sanity-check a checkpoint (clear error for a missing, corrupt or foreign file)."""
     p = resolve_checkpoint_path(path)
@@ -115,6 +129,10 @@ ARCH_KEYS = ("obs_dim", "hidden", "num_atoms", "num_quantiles", "head", "n_cos",
 def check_compatible(ckpt: dict, cfg: DictConfig) -> None:
     """Refuse to resume a run with another agent, scenario, network shape or a smaller replay than the
     checkpoint's, naming the key and both values."""
+    if ckpt.get("kind") == "policy":
+        raise CheckpointError(f"checkpoint {ckpt.get('path')} is an evaluation snapshot (the policy weights only: no "
+                              f"critic, optimiser or replay), so a run cannot resume from it; resume from the run "
+                              f"dir, whose checkpoints/last.pt has them")
     want = {"agent": cfg.agent.name, "algo": cfg.agent.algo, "scenario": str(cfg.scenario.name)}
     for key, value in want.items():
         if ckpt.get(key) != value:
@@ -189,7 +207,9 @@ def load_policy(path: str | Path, device: str = "cpu"):
     from nav.agents import make_agent  # local: keeps checkpoint I/O importable without the agent stack
 
     ckpt = load_checkpoint(path)  # (old NaN sentinels already read as -1: legacy_sentinel)
-    bad = nonfinite_tensors(ckpt["state"]["loss"])
+    policy_only = ckpt.get("kind") == "policy"  # an EvalPolicyKeeper snapshot
+    state = ckpt["state"]["policy" if policy_only else "loss"]
+    bad = nonfinite_tensors(state)
     if bad:
         raise CheckpointError(
             f"checkpoint {ckpt['path']} holds non-finite weights ({len(bad)} tensors with NaN/inf, e.g. "
@@ -198,8 +218,56 @@ def load_policy(path: str | Path, device: str = "cpu"):
     cfg = OmegaConf.create(ckpt["cfg"])
     agent = make_agent(cfg, Bounded(-1.0, 1.0, shape=(2,)), device=device)  # the env's action contract
     try:
-        agent.loss_module.load_state_dict(ckpt["state"]["loss"])
+        (agent.policy_eval if policy_only else agent.loss_module).load_state_dict(state)
     except RuntimeError as e:
         raise CheckpointError(f"checkpoint {ckpt['path']} does not match agent {cfg.agent.name}: {e}") from e
     agent.policy_eval.eval()
     return agent.policy_eval, cfg
+
+
+#: ``eval.keep_policies``: which periodic evaluations' policies a run keeps (see EvalPolicyKeeper)
+KEEP_POLICIES = ("none", "best", "all")
+
+
+class EvalPolicyKeeper:
+    """Keeps the weights of the policy that each periodic evaluation tested, in ``<run>/eval_policies/``:
+    ``best.pt``, the one with the highest success so far (a tie goes to the later one), and with ``keep="all"``
+    also ``frames_<N>.pt`` for every evaluation. Called with each EvalAgent result (in its thread).
+
+    Why: the periodic evaluation (20 trials) and the final one (100 trials of ``final.pt``) can disagree widely.
+    PDSRL S2 seed 1 read 100 % from 176 000 to 195 200 frames and got 32 % at 200 000, and without the weights
+    the gap could not be replayed (experiments/FINDINGS.md). A snapshot is the policy only (about 0.5 MB for the
+    paper's actor; ``keep="all"`` at the default 5 000-frame period is 40 of them per 200 000-frame run):
+    ``python -m nav.evaluate checkpoint=<run>/eval_policies/best.pt`` evaluates it like ``final.pt``.
+    ``best.pt`` is not what Table I reports: the best of 40 noisy 20-trial evaluations overstates the success
+    of the policy it picks, so the tables stay on the final policy, as in the paper.
+
+    A resumed run reads the best success from the ``best.pt`` already there, so a resume never replaces a
+    better snapshot with a worse one. ``eval_policies/`` is a small run file, so ``nav.stash`` carries it.
+    """
+
+    def __init__(self, run_dir: str | Path, keep: str, header: dict):
+        if keep not in KEEP_POLICIES:
+            raise ValueError(f"eval.keep_policies={keep!r} is not one of {KEEP_POLICIES}")
+        self.dir = Path(run_dir) / "eval_policies"
+        self.keep, self.header = keep, dict(header)
+        self.best = -math.inf
+        if keep != "none" and (self.dir / "best.pt").is_file():
+            try:
+                self.best = float(load_checkpoint(self.dir / "best.pt")["eval"]["success"])
+            except (CheckpointError, KeyError, TypeError, ValueError):
+                pass  # an unreadable best.pt is replaced by the next evaluation's
+
+    def __call__(self, result: dict) -> None:
+        if self.keep == "none" or result.get("policy_state") is None:
+            return
+        success = float(result["summary"]["success"])
+        snap = {**self.header, "format": FORMAT, "kind": "policy", "frames": int(result["frames"]),
+                "state": {"policy": result["policy_state"]},
+                "eval": {k: result["summary"][k] for k in ("success", "collision", "timeout", "trials", "mean_return", "per_target")
+                         if k in result["summary"]}}
+        if self.keep == "all":
+            atomic_save(snap, self.dir / f"frames_{int(result['frames']):09d}.pt")
+        if success >= self.best:
+            atomic_save(snap, self.dir / "best.pt")
+            self.best = success

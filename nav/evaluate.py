@@ -35,13 +35,13 @@ def load_eval_policy(checkpoint, device="cpu"):
     """
     from omegaconf import OmegaConf
 
-    from nav.checkpoint import load_policy, resolve_checkpoint_path
+    from nav.checkpoint import load_policy, resolve_checkpoint_path, run_dir_of
 
     path = resolve_checkpoint_path(checkpoint)  # CheckpointError (a ValueError) naming the path when missing
     policy, cfg = load_policy(path, device=device)
     cfg_d = OmegaConf.to_container(cfg, resolve=True) if not isinstance(cfg, dict) else cfg
     agent = cfg_d.get("agent", {}) or {}
-    run_dir = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+    run_dir = run_dir_of(path)
     meta = {
         "agent": agent.get("name", "policy"),
         "approach": agent.get("name", "policy"),
@@ -161,10 +161,13 @@ def _label(s) -> str:
 
 
 def _ckpt_label(ckpt) -> str:
+    """The run dir's name; a policy snapshot's adds its own (``seed1_best``: not the run's final policy)."""
+    from nav.checkpoint import run_dir_of
+
     p = pathlib.Path(str(ckpt))
-    if p.suffix == ".pt":
-        p = p.parent.parent if p.parent.name == "checkpoints" else p.parent
-    return p.name
+    if p.suffix != ".pt":
+        return p.name
+    return f"{run_dir_of(p).name}_{p.stem}" if p.parent.name == "eval_policies" else run_dir_of(p).name
 
 
 def main() -> None:

@@ -177,16 +177,22 @@ def last_row(run: Path) -> dict[str, float]:
     return row
 
 
-def frames_left(run: Path, budget: int) -> int:
-    frames = last_row(run).get("frames")
+def _frames_left(row: dict[str, float], budget: int) -> int:
+    frames = row.get("frames")
     return budget if frames is None else max(budget - int(frames), 0)
+
+
+def frames_left(run: Path, budget: int) -> int:
+    return _frames_left(last_row(run), budget)
 
 
 def seconds_to_finish(run: Path, budget: int) -> float:
     """The time ``run`` needs to reach ``budget`` frames at the pace of its current segment (``sps`` of the last
-    metrics row), plus :data:`FINISH_S`; infinite when it has not logged a row yet."""
-    sps = last_row(run).get("sps", 0.0)
-    return frames_left(run, budget) / sps + FINISH_S if sps > 0 else float("inf")
+    metrics row), plus :data:`FINISH_S`; infinite when it has not logged a row yet. Frames and sps come from one
+    read of the row, so a row landing meanwhile cannot mix two rows."""
+    row = last_row(run)
+    sps = row.get("sps", 0.0)
+    return _frames_left(row, budget) / sps + FINISH_S if sps > 0 else float("inf")
 
 
 def budget_of(scenario: str, quick: bool) -> int:

@@ -7,7 +7,7 @@ The loop (modelled on torchrl's sota-implementations/sac):
     -> weight sync to the workers -> log / evaluate (5th agent, background) / checkpoint
 
 Outputs in the Hydra run dir: ``.hydra/config.yaml``, ``metrics.csv``, ``checkpoints/{last,final}.pt``,
-``eval_final/`` (the 100-trial protocol at the end), the logger backend's files, ``summary.json``.
+``eval_policies/`` (the weights the periodic evaluations tested: ``best.pt``, ``eval.keep_policies``), ``eval_final/`` (the 100-trial protocol at the end), the logger backend's files, ``summary.json``.
 ``resume=<run dir>`` continues that run (in that directory) to its ``collector.total_frames``.
 """
 
@@ -37,7 +37,9 @@ from tqdm import tqdm
 from nav.agents import ALGOS, actor_saturation
 from nav.checkpoint import (
     FORMAT,
+    KEEP_POLICIES,
     CheckpointError,
+    EvalPolicyKeeper,
     atomic_save,
     check_compatible,
     load_checkpoint,
@@ -137,6 +139,9 @@ def validate_cfg(cfg: DictConfig) -> None:
     if threads is not None and threads != "auto" and (
             isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ValueError(f"collector.learner_threads={threads!r} must be auto, null or an integer >= 1")
+    keep = cfg.eval.get("keep_policies", "best")
+    if keep not in KEEP_POLICIES:
+        raise ValueError(f"eval.keep_policies={keep!r} is not one of {KEEP_POLICIES}")
     validate_replay_cfg(cfg.replay)
     if cfg.env.get("after_goal", "start") not in AFTER_GOAL:
         raise ValueError(f"env.after_goal={cfg.env.after_goal!r} is not one of {', '.join(AFTER_GOAL)}")
@@ -371,8 +376,17 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
         logger.log_hparams(cfg)
     knobs = env_knobs(cfg)
     eval_results: list[dict] = []
+    keeper = EvalPolicyKeeper(run_dir, str(cfg.eval.get("keep_policies", "best")), {
+        "agent": cfg.agent.name, "algo": cfg.agent.algo, "scenario": str(cfg.scenario.name),
+        "cfg": OmegaConf.to_container(cfg, resolve=True)})
+
+    def on_eval(result: dict) -> None:  # in the evaluation thread: keep the tested weights, hand the row over
+        keeper(result)
+        result.pop("policy_state", None)
+        eval_results.append(result)
+
     evaluator = EvalAgent(agent.policy_eval, scenario, cfg.eval.trials_per_target, seed, knobs,
-                          background=bool(cfg.eval.background), on_result=eval_results.append,
+                          background=bool(cfg.eval.background), on_result=on_eval,
                           record=getattr(logger, "recording", None))
     last_path = run_dir / "checkpoints" / "last.pt"
 

@@ -8,6 +8,7 @@ from omegaconf import OmegaConf
 
 from nav.checkpoint import (
     CheckpointError,
+    EvalPolicyKeeper,
     atomic_save,
     check_compatible,
     load_checkpoint,
@@ -64,3 +65,31 @@ def test_checkpoint_from_another_agent_or_scenario_is_refused(field, value):
     check_compatible({**ckpt(), "path": "x.pt"}, cfg)
     with pytest.raises(CheckpointError, match=f"{field}='{value}'"):
         check_compatible({**ckpt(**{field: value}), "path": "x.pt"}, cfg)
+
+
+def _result(frames, success):
+    return {"frames": frames, "summary": {"success": success, "collision": 0.0, "timeout": 100.0 - success},
+            "policy_state": {"w": torch.full((2,), float(frames))}}
+
+
+def test_eval_policy_keeper_keeps_the_best_across_a_resume(tmp_path):
+    """best.pt follows the highest success (a tie goes to the later evaluation); a keeper made on resume reads the
+    best from best.pt, so a worse later evaluation does not replace it; "none" writes nothing; a bad mode is named."""
+    header = {"agent": "sac", "algo": "sac", "scenario": "s1", "cfg": {}}
+    keep = EvalPolicyKeeper(tmp_path, "best", header)
+    for frames, success in ((5, 50.0), (10, 30.0), (15, 50.0), (20, 20.0)):
+        keep(_result(frames, success))
+    best = load_checkpoint(tmp_path / "eval_policies" / "best.pt")
+    assert best["frames"] == 15 and best["eval"]["success"] == 50.0 and best["kind"] == "policy"
+    assert torch.equal(best["state"]["policy"]["w"], torch.full((2,), 15.0))
+    assert sorted(p.name for p in (tmp_path / "eval_policies").iterdir()) == ["best.pt"]  # "best": no frames_*.pt
+    resumed = EvalPolicyKeeper(tmp_path, "all", header)
+    resumed(_result(25, 40.0))
+    assert load_checkpoint(tmp_path / "eval_policies" / "best.pt")["frames"] == 15
+    assert load_checkpoint(tmp_path / "eval_policies" / "frames_000000025.pt")["eval"]["success"] == 40.0
+    resumed(_result(30, 75.0))
+    assert load_checkpoint(tmp_path / "eval_policies" / "best.pt")["frames"] == 30
+    EvalPolicyKeeper(tmp_path / "none", "none", header)(_result(5, 100.0))
+    assert not (tmp_path / "none").exists()
+    with pytest.raises(ValueError, match="eval.keep_policies='some'"):
+        EvalPolicyKeeper(tmp_path, "some", header)

@@ -146,6 +146,27 @@ def test_missing_and_corrupt_checkpoints_give_clear_errors(tmp_path):
         load_eval_policy(tmp_path / "run")
 
 
+def test_a_policy_snapshot_evaluates_as_its_run_under_its_own_label(agent, tmp_path):
+    """eval_policies/best.pt (nav.checkpoint.EvalPolicyKeeper) loads the policy it kept, reports its training run
+    as run_dir (the report's identity), and its default output label says it is not the run's final policy."""
+    from omegaconf import OmegaConf
+
+    from nav.checkpoint import EvalPolicyKeeper
+    from nav.evaluate import _ckpt_label
+
+    ag, cfg = agent
+    header = {"agent": cfg.agent.name, "algo": cfg.agent.algo, "scenario": "s1",
+              "cfg": OmegaConf.to_container(cfg, resolve=True)}
+    state = {k: torch.full_like(v, 0.01) for k, v in ag.policy_eval.state_dict().items()}
+    EvalPolicyKeeper(tmp_path / "seed1", "best", header)({"frames": 9, "summary": {"success": 5.0},
+                                                           "policy_state": state})
+    best = tmp_path / "seed1" / "eval_policies" / "best.pt"
+    policy, _, meta = load_eval_policy(best)
+    assert meta["run_dir"] == str(tmp_path / "seed1") and meta["checkpoint"] == str(best)
+    assert all(torch.equal(v, state[k]) for k, v in policy.state_dict().items())
+    assert _ckpt_label(best) == "seed1_best" and _ckpt_label(tmp_path / "seed1" / "checkpoints" / "final.pt") == "seed1"
+
+
 def _rerun_cmd():
     exe = shutil.which("rerun")
     return [exe] if exe else [sys.executable, "-m", "rerun"]

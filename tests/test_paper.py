@@ -295,3 +295,20 @@ def test_the_stopped_runs_are_packed_before_the_report(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         paper.main(_args(tmp_path, "--skip-train", "--stash", str(tmp_path / "inflight")))
     assert events == ["stash", "report"]
+
+
+def test_seconds_to_finish_reads_frames_and_pace_from_one_row(tmp_path, monkeypatch):
+    """The pace estimate at the deadline: (budget - frames) / sps of the last row, plus FINISH_S; a row still being
+    written (no sps yet) or no row at all gives infinity (such a run is stopped, not let finish), and a run past its
+    budget needs only FINISH_S."""
+    monkeypatch.setattr(paper, "FINISH_S", 7.0)
+    run = tmp_path / "run"
+    assert paper.seconds_to_finish(run, 1000) == float("inf") and paper.frames_left(run, 1000) == 1000
+    run.mkdir()
+    (run / "metrics.csv").write_text("frames,updates,sps\n100,0,5.0\n400,0,20.0\n")
+    assert paper.frames_left(run, 1000) == 600
+    assert paper.seconds_to_finish(run, 1000) == pytest.approx(600 / 20.0 + 7.0)
+    (run / "metrics.csv").write_text("frames,updates,sps\n400,0,20.0\n600,0")  # the last row is half-written
+    assert paper.frames_left(run, 1000) == 400 and paper.seconds_to_finish(run, 1000) == float("inf")
+    (run / "metrics.csv").write_text("frames,updates,sps\n1200,0,20.0\n")
+    assert paper.frames_left(run, 1000) == 0 and paper.seconds_to_finish(run, 1000) == pytest.approx(7.0)

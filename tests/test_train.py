@@ -72,11 +72,12 @@ def test_every_agent_trains_on_s1(agent, tmp_path):
 
 
 def test_resume_continues_the_same_run(tmp_path):
-    first = train(make_cfg("agent=sac"), tmp_path)
+    first = train(make_cfg("agent=sac", "eval.keep_policies=all"), tmp_path)
     ck1 = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
     step1 = max(s["step"].item() for s in ck1["state"]["optim"]["actor"]["state"].values())
     assert ck1["replay"] is not None and ck1["frames"] == 300
-    second = train(make_cfg("agent=sac", "collector.total_frames=600", f"resume={tmp_path}"), tmp_path / "ignored")
+    second = train(make_cfg("agent=sac", "collector.total_frames=600", "eval.keep_policies=all", f"resume={tmp_path}"),
+                   tmp_path / "ignored")
     assert second["frames"] == 600 and second["updates"] > first["updates"]
     ck2 = load_checkpoint(tmp_path / "checkpoints" / "final.pt")
     step2 = max(s["step"].item() for s in ck2["state"]["optim"]["actor"]["state"].values())
@@ -86,6 +87,39 @@ def test_resume_continues_the_same_run(tmp_path):
     # a checkpoint of another agent is refused, naming it
     with pytest.raises(ValueError, match="agent='sac'"):
         train(make_cfg("agent=ddpg", "collector.total_frames=900", f"resume={tmp_path}"), tmp_path / "x")
+    _check_eval_policies(tmp_path, ck2)
+
+
+def _check_eval_policies(run, final):
+    """eval.keep_policies=all across a resume: one snapshot per periodic evaluation (200, 400, 600 frames), each
+    the weights that evaluation tested (re-evaluating it gives the logged result; the last, taken after the last
+    update, equals final.pt's policy), best.pt the highest success (the later on a tie); none can be resumed."""
+    from nav.checkpoint import check_compatible
+    from nav.envs.knobs import env_knobs
+    from nav.protocol import evaluate_policy
+
+    snaps = {int(p.stem.split("_")[1]): p for p in (run / "eval_policies").glob("frames_*.pt")}
+    assert sorted(snaps) == [200, 400, 600]
+    rows = {int(r["eval_frames"]): float(r["eval_success"]) for r in read_metrics(run) if r["eval_frames"]}
+    assert set(rows) <= set(snaps)
+    last = load_checkpoint(snaps[600])
+    assert last["kind"] == "policy" and last["frames"] == 600 and "loss" not in last["state"]
+    final_policy, cfg = load_policy(final["path"])
+    snap_policy, _ = load_policy(snaps[600])
+    early_policy, _ = load_policy(snaps[200])
+    same = [torch.equal(a, b) for a, b in zip(snap_policy.parameters(), final_policy.parameters(), strict=True)]
+    moved = [not torch.equal(a, b) for a, b in zip(early_policy.parameters(), final_policy.parameters(), strict=True)]
+    assert all(same) and any(moved)
+    _, again = evaluate_policy(early_policy, "s1", trials_per_target=1, seed=int(cfg.seed), **env_knobs(cfg))
+    kept = load_checkpoint(snaps[200])["eval"]
+    assert (again["success"], again["timeout"], again["mean_return"]) == (
+        kept["success"], kept["timeout"], kept["mean_return"])
+    successes = {f: load_checkpoint(p)["eval"]["success"] for f, p in snaps.items()}
+    best = load_checkpoint(run / "eval_policies" / "best.pt")
+    assert best["eval"]["success"] == max(successes.values())
+    assert best["frames"] == max(f for f, v in successes.items() if v == max(successes.values()))
+    with pytest.raises(ValueError, match="evaluation snapshot"):
+        check_compatible(best, cfg)
 
 
 def test_same_seed_same_metrics_with_one_worker(tmp_path):
@@ -112,7 +146,8 @@ def test_unknown_group_option_is_named(group):
 
 
 @pytest.mark.parametrize(("override", "names"), [("replay.size=-1", ("replay.size", "-1")),
-                                                 ("env.after_goal=elsewhere", ("env.after_goal", "elsewhere"))])
+                                                 ("env.after_goal=elsewhere", ("env.after_goal", "elsewhere")),
+                                                 ("eval.keep_policies=some", ("eval.keep_policies", "some"))])
 def test_bad_value_is_named(tmp_path, override, names):
     out = run_cli(override, f"hydra.run.dir={tmp_path}", "logger=none")
     assert out.returncode != 0

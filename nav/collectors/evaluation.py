@@ -104,7 +104,10 @@ class EvalAgent:
                 self.policy, self.scenario, trials_per_target=self.trials_per_target, seed=self.seed,
                 record=self.record, **self.env_knobs,
             )
-            result = {"frames": frames, "summary": summary, "trials": trials}
+            # the weights it tested (a private copy: the next snapshot is copied into these tensors), for
+            # nav.checkpoint.EvalPolicyKeeper
+            state = {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
+            result = {"frames": frames, "summary": summary, "trials": trials, "policy_state": state}
             if self.on_result is not None:
                 self.on_result(result)
             self._result = result
