@@ -18,6 +18,7 @@ eval:                     # the paper's fifth agent: deterministic policy on the
   every_frames: 5000      # evaluate every this many collected frames (0 disables periodic evaluation)
   trials_per_target: 5    # periodic evaluation: 4 targets x 5 = 20 trials (the lidar noise makes trials differ)
   final_trials_per_target: 25   # the final evaluation at the end of training (paper protocol: 4 x 25 = 100)
+  final_sampled: true     # SAC and PDSRL: also run the final protocol with the policy's sampled actions (eval_final_sample/; Table I stays deterministic, report sampled.md)
   background: true        # run periodic evaluations in a background thread, off the learner's critical path
   keep_policies: best     # none | best | all: keep the weights each periodic evaluation tested in eval_policies/ (best.pt = highest success; all: + frames_<N>.pt), to replay a gap between it and the final evaluation (nav.checkpoint.EvalPolicyKeeper)
 

@@ -7,7 +7,8 @@ knobs, its lidar noise included) three ways:
 
 - ``median``: tanh(loc), TanhNormal's deterministic sample (the evaluation action so far);
 - ``mean``: E[tanh(u)], u ~ N(loc, std^2) (``nav.models.TanhMean(mode="mean")``);
-- ``sample``: the stochastic policy itself (what training's success rate measures), with its own seeded draws;
+- ``sample``: the stochastic policy itself (what training's success rate measures), with its own seeded draws
+  (``nav.models.TanhSample``: the same computation as nav.train's final ``eval_final_sample/``);
 
 and reports the actor's std at the states the median policy visits (median over states, per action dimension),
 the fraction of those states where the policy is "bang-bang" (std > 1 and |loc| < std: most samples saturate
@@ -32,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from nav.agents import make_agent  # noqa: E402
 from nav.checkpoint import load_checkpoint, resolve_checkpoint_path  # noqa: E402
 from nav.envs.knobs import train_env_knobs  # noqa: E402
-from nav.models import TanhMean  # noqa: E402
+from nav.models import TanhMean, TanhSample  # noqa: E402
 from nav.protocol import evaluate_policy  # noqa: E402
 
 
@@ -47,18 +48,6 @@ class Recorder(torch.nn.Module):
     def forward(self, obs):
         self.seen.append(obs.detach().clone())
         return self.net(obs)
-
-
-class Sampled(torch.nn.Module):
-    """a = tanh(loc + std * eps) with a private generator (the stochastic policy, reproducibly)."""
-
-    def __init__(self, net, seed=0):
-        super().__init__()
-        self.net, self.g = net, torch.Generator().manual_seed(seed)
-
-    def forward(self, obs):
-        loc, std = self.net(obs)
-        return torch.tanh(loc + std * torch.randn(loc.shape, generator=self.g))
 
 
 def last_metrics(run: Path) -> dict:
@@ -85,7 +74,7 @@ def study(run: Path, trials_per_target: int) -> dict:
     out = {"run": str(run), "agent": cfg.agent.name, "seed": int(cfg.seed), **last_metrics(run)}
     rec = Recorder(net)
     for name, module in (("median", TanhMean(rec, "median")), ("mean", TanhMean(net, "mean")),
-                         ("sample", Sampled(net))):
+                         ("sample", TanhSample(net))):
         policy = TensorDictModule(module, in_keys=["observation"], out_keys=["action"])
         _, s = evaluate_policy(policy, cfg.scenario.name, trials_per_target=trials_per_target, seed=int(cfg.seed),
                                **knobs)

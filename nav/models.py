@@ -31,6 +31,7 @@ init everywhere (the factories' default).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 
@@ -172,6 +173,38 @@ class TanhMean(nn.Module):
         if self.mode == "median":
             return torch.tanh(loc)
         return torch.tanh(loc.unsqueeze(-1) + std.unsqueeze(-1) * self.z).mean(-1)
+
+
+#: the sampled policy's draws: one fixed stream (the env's own seed still differs per run), so that the final
+#: sampled evaluation of train.py and experiments/sac_eval_action.py are the same computation
+SAMPLE_SEED = 0
+
+
+class TanhSample(nn.Module):
+    """The stochastic policy itself, a = tanh(loc + std * eps), eps ~ N(0, I) from a private generator (seeded
+    ``SAMPLE_SEED``): what training's success rate measures, evaluated reproducibly and without touching torch's
+    global generator (nav.protocol's isolation). A CPU module: the evaluation envs run on the CPU."""
+
+    def __init__(self, actor_net: GaussianActorNet, seed: int = SAMPLE_SEED):
+        super().__init__()
+        self.actor_net = actor_net
+        self.g = torch.Generator().manual_seed(int(seed))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        loc, std = self.actor_net(obs)
+        return torch.tanh(loc + std * torch.randn(loc.shape, generator=self.g, dtype=loc.dtype))
+
+
+def sampled_policy(policy_eval: TensorDictModule, seed: int = SAMPLE_SEED) -> TensorDictModule:
+    """A CPU copy of a SAC-family evaluation policy (``TanhMean`` over a tanh-Gaussian actor) that samples its
+    actions (``TanhSample``) instead of taking tanh(loc). A ValueError names a policy without such an actor (the
+    DDPG family's actor is deterministic: it has no policy distribution to sample)."""
+    actor_net = getattr(getattr(policy_eval, "module", None), "actor_net", None)
+    if not isinstance(actor_net, GaussianActorNet):
+        raise ValueError(f"sampled_policy: {type(getattr(policy_eval, 'module', policy_eval)).__name__} has no "
+                         f"tanh-Gaussian actor to sample (only the SAC family, sac and pdsrl, has one)")
+    net = copy.deepcopy(actor_net).to("cpu").eval()
+    return TensorDictModule(TanhSample(net, seed), in_keys=[OBS_KEY], out_keys=[ACTION_KEY])
 
 
 class CosineQuantileNet(nn.Module):

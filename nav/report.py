@@ -36,6 +36,8 @@ crashed run without evaluation adds ``+1 crashed``, a cell whose only runs crash
 runs are listed with their exit code and last log line), ``table1_detail.csv`` (all metrics per cell, with
 ``n_crashed``), ``table2.md`` / ``table2.csv`` (extra scenario, models trained on S3: success and crash %),
 ``transfer.md`` / ``.csv`` (every other evaluation on a scenario the model was not trained on),
+``sampled.md`` / ``.csv`` (SAC-family cells: the deterministic success beside that of sampled actions, from the
+``summary.json`` files marked ``"action": "sample"``, which no other table reads),
 ``comparisons.md`` / ``.csv`` (``torchrl.collectors.paired_comparison`` of the
 distributional vs scalar critics and prioritized vs uniform replay, paired by seed, or by trial with one
 seed), ``learning_speed.md`` / ``.csv`` (per cell: frames and wall time until the periodic evaluation first
@@ -110,8 +112,9 @@ def find_evaluations(dirs) -> list[dict]:
             s["train_scenario"] = scenario_key(s.get("train_scenario"))
             s["seed"] = int(s.get("seed") or 0)
             s["trials"] = int(s.get("trials") or 0)
+            s["action"] = str(s.get("action") or "deterministic")  # "sample": nav.train's eval_final_sample/
             s["_dir"] = str(p.parent)
-            key = (s["approach"], s["scenario"], s["train_scenario"], s["seed"], s["trials"])
+            key = (s["approach"], s["scenario"], s["train_scenario"], s["seed"], s["trials"], s["action"])
             mtime = p.stat().st_mtime
             if key not in found or mtime >= found[key][0]:
                 found[key] = (mtime, s)
@@ -515,6 +518,59 @@ def write_comparisons(out, rows):
     (out / "comparisons.md").write_text("\n".join(lines) + "\n")
 
 
+def sampled_table(evals: list[dict], sampled: list[dict]):
+    """Per Table I cell of the SAC family: the final policy's deterministic success (Table I's) beside the success
+    of its sampled actions (``eval_final_sample/``, ``nav.models.TanhSample``), over the seeds that have both, and
+    their difference paired by seed. Why: tanh(loc) can park the robot just outside the goal while the samples
+    reach it (PDSRL S2 seed 1: 32 vs 100 %), so a low Table I cell may be the evaluation action, not the policy."""
+    import pandas as pd
+
+    det = {(s["approach"], s["scenario"], s["seed"]): s for s in evals if _is_table1(s)}
+    pairs: dict[tuple, list[tuple[dict, dict]]] = {}
+    for s in one_per_seed([s for s in sampled if _is_table1(s)]):
+        d = det.get((s["approach"], s["scenario"], s["seed"]))
+        if d is not None:
+            pairs.setdefault((s["scenario"], s["approach"]), []).append((d, s))
+    rows = []
+    for (scen, a), ps in sorted(pairs.items(), key=lambda kv: (_scenario_order(kv[0][0]), _approach_order(kv[0][1]))):
+        ps = sorted(ps, key=lambda p: p[0]["seed"])
+        dm, sm = estimate([d["success"] for d, _ in ps]), estimate([s["success"] for _, s in ps])
+        diff = estimate([s["success"] - d["success"] for d, s in ps])
+        rows.append({"scenario": scen, "approach": a, "n_seeds": len(ps), "seeds": [d["seed"] for d, _ in ps],
+                     **{f"deterministic_{k}": v for k, v in dm.items() if k != "n"},
+                     **{f"sampled_{k}": v for k, v in sm.items() if k != "n"},
+                     **{f"diff_{k}": v for k, v in diff.items() if k != "n"},
+                     "per_seed": "; ".join(f"{d['seed']}: {d['success']:.0f} -> {s['success']:.0f}" for d, s in ps),
+                     "n_after_training": sum(1 for _, s in ps if s.get("source"))})
+    return pd.DataFrame(rows)
+
+
+def write_sampled_md(path, df):
+    lines = [
+        "# Deterministic vs sampled actions — the final policy of each SAC-family run, Table I's protocol",
+        "",
+        "Table I evaluates tanh(loc), as the paper does; *sampled* runs the same 100 trials with the policy's own "
+        "samples (a fixed draw stream). Mean [95% CI] over the seeds that have both; the difference is paired by seed.",
+        "",
+        "| Scenario | Approach | seeds | deterministic success % | sampled success % | sampled − deterministic | per seed |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for _, r in df.iterrows():
+        n = int(r.n_seeds)
+        lines.append(
+            f"| {r.scenario.upper()} | {LABELS.get(r.approach, r.approach)} | {n} | "
+            f"{_fmt(r.deterministic_mean, r.deterministic_ci_low, r.deterministic_ci_high, n)} | "
+            f"{_fmt(r.sampled_mean, r.sampled_ci_low, r.sampled_ci_high, n)} | "
+            f"{r.diff_mean:+.1f} | {r.per_seed} |")
+    if df.empty:
+        lines.append("| (no sampled evaluations found: nav.train writes them for SAC and PDSRL) | | | | | | |")
+    later = int(df.n_after_training.sum()) if not df.empty else 0
+    if later:
+        lines += ["", f"{later} of the {int(df.n_seeds.sum())} sampled evaluations were computed after training, by "
+                  "`experiments/sac_eval_action.py` (the same computation; each summary.json names its `source`)."]
+    pathlib.Path(path).write_text("\n".join(lines) + "\n")
+
+
 # ------------------------------------------------------------------------------------------ learning speed
 def training_clock(df):
     """(frames, seconds of training since the run first started) of the rows of a metrics.csv that have both.
@@ -757,7 +813,9 @@ def make_report(dirs, out=None) -> dict:
             raise FileNotFoundError(f"sweep dir {d} does not exist")
     out = pathlib.Path(out) if out is not None else dirs[0] / "report"
     out.mkdir(parents=True, exist_ok=True)
-    all_evals = find_evaluations(dirs)  # every trial count: Table II shows the paper's 12 and 100
+    found = find_evaluations(dirs)
+    sampled = [s for s in found if s["action"] == "sample"]  # only in sampled.md: the tables are deterministic
+    all_evals = [s for s in found if s["action"] != "sample"]  # every trial count: Table II shows the paper's 12 and 100
     evals = one_per_seed(all_evals)  # the rest: the evaluation with the most trials per seed
     crashed = crashed_without_evaluation(find_crashed(dirs), evals)
     runs = find_training_runs(dirs, evals)
@@ -780,6 +838,10 @@ def make_report(dirs, out=None) -> dict:
     written["transfer_md"] = out / "transfer.md"
     write_comparisons(out, compare(evals))
     written["comparisons_md"] = out / "comparisons.md"
+    sm = sampled_table(evals, sampled)
+    sm.to_csv(out / "sampled.csv", index=False)
+    write_sampled_md(out / "sampled.md", sm)
+    written["sampled_md"] = out / "sampled.md"
     speed_runs, speed = learning_speed(runs)
     speed_runs.to_csv(out / "learning_speed_runs.csv", index=False)
     speed.to_csv(out / "learning_speed.csv", index=False)

@@ -7,7 +7,9 @@ The loop (modelled on torchrl's sota-implementations/sac):
     -> weight sync to the workers -> log / evaluate (5th agent, background) / checkpoint
 
 Outputs in the Hydra run dir: ``.hydra/config.yaml``, ``metrics.csv``, ``checkpoints/{last,final}.pt``,
-``eval_policies/`` (the weights the periodic evaluations tested: ``best.pt``, ``eval.keep_policies``), ``eval_final/`` (the 100-trial protocol at the end), the logger backend's files, ``summary.json``.
+``eval_policies/`` (the weights the periodic evaluations tested: ``best.pt``, ``eval.keep_policies``), ``eval_final/``
+(the 100-trial protocol at the end; for SAC and PDSRL also ``eval_final_sample/``, the same protocol with sampled
+actions, ``eval.final_sampled``), the logger backend's files, ``summary.json``.
 ``resume=<run dir>`` continues that run (in that directory) to its ``collector.total_frames``.
 """
 
@@ -59,6 +61,9 @@ from nav.replay import (
     validate_replay_cfg,
 )
 from nav.resources import config_dir
+
+#: the algorithms whose policy is a distribution (tanh-Gaussian): their final evaluation also samples it
+STOCHASTIC_ALGOS = ("sac", "pdsrl")
 
 
 def resolve_device(name: str) -> torch.device:
@@ -561,6 +566,20 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
               "checkpoint": str(run_dir / "checkpoints" / "final.pt"), "train_scenario": str(cfg.scenario.name)},
         **knobs,
     )
+    final_sample = None
+    if cfg.eval.get("final_sampled", True) and cfg.agent.algo in STOCHASTIC_ALGOS:
+        # the same protocol with the stochastic policy's own samples (nav.models.TanhSample): the deterministic
+        # tanh(loc) can park the robot where its samples reach the goal (experiments/FINDINGS.md), and Table I
+        # reports only the deterministic one, as the paper does. The report's sampled.md sets them side by side.
+        from nav.models import sampled_policy
+
+        _, final_sample = evaluate_policy(
+            sampled_policy(agent.policy_eval), scenario, trials_per_target=int(cfg.eval.final_trials_per_target),
+            seed=seed, out_dir=run_dir / "eval_final_sample",
+            meta={"agent": cfg.agent.name, "scenario": str(cfg.scenario.name), "seed": seed, "action": "sample",
+                  "checkpoint": str(run_dir / "checkpoints" / "final.pt"), "train_scenario": str(cfg.scenario.name)},
+            **knobs,
+        )
     elapsed = time.perf_counter() - t_start
     summary = {
         "agent": cfg.agent.name, "scenario": str(cfg.scenario.name), "seed": seed, "frames": frames,
@@ -569,6 +588,8 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
         "precision": agent.precision, "compile": agent.compile or "false", "fused": agent.fused,  # as resolved (auto)
         "cudagraphs": agent.cudagraphs,
         "final_eval": {k: final[k] for k in ("success", "collision", "timeout") if k in final},
+        **({"final_eval_sample": {k: final_sample[k] for k in ("success", "collision", "timeout")}}
+           if final_sample is not None else {}),
         **stats.row(),
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -577,8 +598,9 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
         logger.close()
     print(f"\n{cfg.agent.name} on {cfg.scenario.name}: {frames} frames, {updates} updates in {elapsed:.0f} s "
           f"({summary['sps']:.0f} frames/s, {summary['updates_per_s']:.1f} updates/s); final evaluation "
-          f"success {final['success']:.0f}%, collision {final['collision']:.0f}%, timeout {final['timeout']:.0f}%; "
-          f"run dir {run_dir}")
+          f"success {final['success']:.0f}%, collision {final['collision']:.0f}%, timeout {final['timeout']:.0f}%"
+          + (f" (sampled actions: {final_sample['success']:.0f}% success)" if final_sample is not None else "")
+          + f"; run dir {run_dir}")
     print(json.dumps(summary))
     return summary
 

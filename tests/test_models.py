@@ -316,3 +316,29 @@ def test_squashed_mean_eval_action_is_the_expected_tanh_action():
     assert wide_mean[0, 0].item() == pytest.approx(ref.item(), abs=5e-3)
     with pytest.raises(ValueError, match="eval_action='mode'"):
         TanhMean(net, "mode")
+
+
+def test_sampled_policy_draws_the_policys_own_distribution_reproducibly():
+    """sampled_policy: a = tanh(loc + std * eps) from its own generator: the same seed gives the same actions, its
+    draws leave torch's global generator alone, their statistics are the tanh-Gaussian's (the mean of many draws
+    is TanhMean's "mean", not tanh(loc)), and a deterministic (DDPG-family) policy is refused by name."""
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule
+
+    from nav.models import GaussianActorNet, TanhMean, sampled_policy
+
+    torch.manual_seed(0)
+    net = GaussianActorNet(26, 2, [32], log_std_min=-1.0, log_std_max=1.0)
+    policy_eval = TensorDictModule(TanhMean(net, "median"), in_keys=["observation"], out_keys=["action"])
+    obs = torch.randn(8, 26)
+    td = TensorDict({"observation": obs.repeat(4000, 1)}, batch_size=[32_000])
+    state = torch.get_rng_state()
+    a1, a2 = sampled_policy(policy_eval)(td.clone())["action"], sampled_policy(policy_eval)(td.clone())["action"]
+    assert torch.equal(torch.get_rng_state(), state)
+    assert torch.equal(a1, a2) and a1.abs().max() <= 1.0
+    with torch.no_grad():
+        mc = a1.reshape(4000, 8, 2).mean(0)
+        assert torch.allclose(mc, TanhMean(net, "mean")(obs), atol=0.03)
+        assert (a1.reshape(4000, 8, 2).std(0) > 0.05).all()  # it samples: not tanh(loc) every time
+    with pytest.raises(ValueError, match="no tanh-Gaussian actor"):
+        sampled_policy(TensorDictModule(torch.nn.Linear(26, 2), in_keys=["observation"], out_keys=["action"]))

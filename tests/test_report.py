@@ -352,3 +352,27 @@ def test_exported_run_counts_once_beside_its_original(tmp_path):
     shutil.rmtree(results / "train")
     runs = find_training_runs([results], find_evaluations([results]))
     assert [r["metrics_path"] for r in runs] == [original / "metrics.csv"]
+
+
+def test_sampled_evaluations_stay_out_of_table1_and_sit_beside_it_in_sampled_md(tmp_path):
+    """A summary.json marked "action": "sample" (nav.train's eval_final_sample/) has Table I's identity but never
+    replaces its deterministic cell, even when newer; sampled.md pairs the two by seed, and a seed without a
+    sampled evaluation is left out of the pair."""
+    det0 = fake_eval(tmp_path, "pdsrl", "s2", 0, [1, 3, 3, 3])  # 25 %
+    fake_eval(tmp_path, "pdsrl", "s2", 1, [1, 1, 3, 3])  # 50 %
+    fake_eval(tmp_path, "pdsrl", "s2", 2, [3, 3, 3, 3])  # 0 %, no sampled evaluation
+    for seed, outcomes in ((0, [1, 1, 1, 1]), (1, [1, 1, 1, 3])):  # 100 %, 75 %
+        d = fake_eval(tmp_path, "pdsrl", "s2", seed, outcomes, name=f"seed{seed}_sample")
+        s = json.loads((d / "summary.json").read_text())
+        (d / "summary.json").write_text(json.dumps({**s, "action": "sample"}))
+    assert det0.exists()
+    out = tmp_path / "report"
+    written = make_report([tmp_path], out)
+    detail = pd.read_csv(out / "table1_detail.csv")
+    row = detail[(detail.approach == "pdsrl") & (detail.scenario == "s2")].iloc[0]
+    assert row.success_mean == pytest.approx(25.0) and row.n_seeds == 3
+    sm = pd.read_csv(out / "sampled.csv")
+    assert len(sm) == 1 and sm.n_seeds.iloc[0] == 2
+    assert sm.deterministic_mean.iloc[0] == pytest.approx(37.5) and sm.sampled_mean.iloc[0] == pytest.approx(87.5)
+    assert sm.diff_mean.iloc[0] == pytest.approx(50.0) and sm.per_seed.iloc[0] == "0: 25 -> 100; 1: 50 -> 75"
+    assert "| S2 | PDSRL | 2 |" in written["sampled_md"].read_text()

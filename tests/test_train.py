@@ -4,6 +4,7 @@ These start real collector worker processes (spawn), so each run costs a few sec
 """
 
 import csv
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -69,6 +70,15 @@ def test_every_agent_trains_on_s1(agent, tmp_path):
     assert any(moved)
     assert (tmp_path / "eval_final" / "summary.json").is_file()
     assert (tmp_path / "summary.json").is_file()
+    # the SAC family's final policy is also evaluated with sampled actions (eval_final_sample/), marked as such
+    sample = tmp_path / "eval_final_sample" / "summary.json"
+    assert sample.is_file() == (cfg.agent.algo in ("sac", "pdsrl"))
+    if sample.is_file():
+        s = json.loads(sample.read_text())
+        assert s["action"] == "sample" and s["trials"] == 4 and s["seed"] == cfg.seed
+        assert summary["final_eval_sample"] == {k: s[k] for k in ("success", "collision", "timeout")}
+    else:
+        assert "final_eval_sample" not in summary
 
 
 def test_resume_continues_the_same_run(tmp_path):
