@@ -508,6 +508,8 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
                     if every_eval and frames >= next_eval:
                         evaluator.trigger(agent.policy_eval, frames)  # queued if one is running (counted if dropped)
                         next_eval = _next_multiple(frames, every_eval)
+                    if frames >= total and evaluator.pending:
+                        evaluator.wait()  # the last periodic evaluation goes into the last row (it used to be lost)
                     if eval_results:
                         last_eval = _eval_row(eval_results.pop())
                         eval_results.clear()

@@ -111,7 +111,8 @@ def _check_eval_policies(run, final):
     snaps = {int(p.stem.split("_")[1]): p for p in (run / "eval_policies").glob("frames_*.pt")}
     assert sorted(snaps) == [200, 400, 600]
     rows = {int(r["eval_frames"]): float(r["eval_success"]) for r in read_metrics(run) if r["eval_frames"]}
-    assert set(rows) <= set(snaps)
+    assert set(rows) <= set(snaps) and {200, 600} <= set(rows)  # each run's last evaluation is in its last row
+    assert int(read_metrics(run)[-1]["eval_frames"]) == 600
     last = load_checkpoint(snaps[600])
     assert last["kind"] == "policy" and last["frames"] == 600 and "loss" not in last["state"]
     final_policy, cfg = load_policy(final["path"])
