@@ -1,4 +1,4 @@
-"""Training outputs: ``metrics.csv`` (always), a torchrl logger backend, and a rerun logger.
+"""Training outputs: ``metrics.csv`` and ``evals.csv`` (always), a torchrl logger backend, and a rerun logger.
 
 torchrl 0.15 ships csv / tensorboard / wandb / mlflow / trackio loggers but none for rerun, so
 ``RerunLogger`` subclasses ``torchrl.record.loggers.Logger``: scalars go to ``train.rrd`` on the
@@ -25,17 +25,25 @@ METRIC_COLUMNS = (
     "learner_threads", "actor_saturation",
 )
 
+# Columns of evals.csv: one row per periodic evaluation, every one of them. metrics.csv repeats the latest
+# evaluation on each log row, so an evaluation that finished between two log rows behind another is only here.
+EVAL_COLUMNS = ("eval_frames", "eval_success", "eval_collision", "eval_timeout", "eval_return", "eval_trials",
+                "frames")
+
 
 class MetricsCSV:
-    """Append-only ``metrics.csv`` with a fixed header (``METRIC_COLUMNS``); resumes append to it."""
+    """Append-only CSV with a fixed header (``METRIC_COLUMNS`` for ``metrics.csv``, ``EVAL_COLUMNS`` with
+    ``key="eval_frames"`` for ``evals.csv``); a resume first drops the rows whose ``key`` is past the checkpoint
+    (they will be produced again), then appends."""
 
-    def __init__(self, path: str | Path, resume_frames: int | None = None):
-        self.path = Path(path)
+    def __init__(self, path: str | Path, resume_frames: int | None = None, columns=METRIC_COLUMNS,
+                 key: str = "frames"):
+        self.path, self.columns, self.key = Path(path), tuple(columns), key
         if resume_frames is not None and self.path.exists():
             self._truncate_after(resume_frames)
         new = not self.path.exists() or self.path.stat().st_size == 0
         self._f = open(self.path, "a", newline="")
-        self._w = csv.DictWriter(self._f, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
+        self._w = csv.DictWriter(self._f, fieldnames=self.columns, extrasaction="ignore")
         if new:
             self._w.writeheader()
             self._f.flush()
@@ -43,9 +51,9 @@ class MetricsCSV:
     def _truncate_after(self, frames: int) -> None:
         """Drop rows logged after the checkpoint we resume from (they will be produced again)."""
         with open(self.path, newline="") as f:
-            rows = [r for r in csv.DictReader(f) if r.get("frames") and float(r["frames"]) <= frames]
+            rows = [r for r in csv.DictReader(f) if r.get(self.key) and float(r[self.key]) <= frames]
         with open(self.path, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
+            w = csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore")
             w.writeheader()
             w.writerows(rows)
 

@@ -356,7 +356,7 @@ def evaluate_all(steps, jobs: int) -> list[str]:
 
 
 #: files of a finished training run copied into the results (small; no checkpoints, no replay)
-RUN_FILES = ("summary.json", "metrics.csv", "eval_final/summary.json", "eval_final/trials.csv",
+RUN_FILES = ("summary.json", "metrics.csv", "evals.csv", "eval_final/summary.json", "eval_final/trials.csv",
              "eval_final/trajectories.npz", "eval_final_sample/summary.json", "eval_final_sample/trials.csv")
 EVAL_FILES = ("summary.json", "trials.csv", "trajectories.npz")
 

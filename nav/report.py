@@ -597,18 +597,22 @@ def first_reaching(path, threshold: float = LEARNED_SUCCESS) -> dict:
     Returns {status, frames, time_s}: status ``reached`` (frames = ``eval_frames``, the frame count of the
     evaluated policy, else the row's ``frames``; time_s = ``training_clock`` at those frames, interpolated
     between logged rows, None without ``time_total``), ``never`` (periodic evaluations, none that good) or
-    ``no_eval`` (no periodic evaluation logged: ``eval.every_frames=0``, a short or unreadable run)."""
+    ``no_eval`` (no periodic evaluation logged: ``eval.every_frames=0``, a short or unreadable run).
+    The evaluations are read from ``evals.csv`` beside it when there is one (every evaluation; runs before it
+    existed have only metrics.csv, whose rows repeat the latest evaluation and can miss one)."""
     import pandas as pd
 
     none = {"status": "no_eval", "frames": None, "time_s": None}
     try:
         df = pd.read_csv(path)
+        evals = pathlib.Path(path).with_name("evals.csv")
+        ev = pd.read_csv(evals) if evals.is_file() else df
     except Exception as e:
         print(f"[nav.report] cannot read {path}: {e}", file=sys.stderr)
         return none
-    if "eval_success" not in df:
+    if "eval_success" not in ev:
         return none
-    ev = df[pd.to_numeric(df["eval_success"], errors="coerce").notna()]
+    ev = ev[pd.to_numeric(ev["eval_success"], errors="coerce").notna()]
     if ev.empty:
         return none
     hit = ev[pd.to_numeric(ev["eval_success"], errors="coerce") >= threshold]

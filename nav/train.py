@@ -6,7 +6,7 @@ The loop (modelled on torchrl's sota-implementations/sac):
     -> utd_ratio x frames updates (sample, loss, optimiser steps, SoftUpdate, PER priorities)
     -> weight sync to the workers -> log / evaluate (5th agent, background) / checkpoint
 
-Outputs in the Hydra run dir: ``.hydra/config.yaml``, ``metrics.csv``, ``checkpoints/{last,final}.pt``,
+Outputs in the Hydra run dir: ``.hydra/config.yaml``, ``metrics.csv``, ``evals.csv``, ``checkpoints/{last,final}.pt``,
 ``eval_policies/`` (the weights the periodic evaluations tested: ``best.pt``, ``eval.keep_policies``), ``eval_final/``
 (the 100-trial protocol at the end; for SAC and PDSRL also ``eval_final_sample/``, the same protocol with sampled
 actions, ``eval.final_sampled``), the logger backend's files, ``summary.json``.
@@ -51,7 +51,7 @@ from nav.checkpoint import (
 )
 from nav.cli import pop_debug_flag, user_errors
 from nav.envs.sim import AFTER_GOAL
-from nav.logging import MetricsCSV, make_logger
+from nav.logging import EVAL_COLUMNS, MetricsCSV, make_logger
 from nav.replay import (
     NStepWriter,
     anneal_beta,
@@ -221,6 +221,7 @@ def _eval_row(result: dict) -> dict:
         "eval_collision": s["collision"],
         "eval_timeout": s["timeout"],
         "eval_return": s.get("mean_return", float("nan")),
+        "eval_trials": s.get("trials"),
     }
 
 
@@ -376,6 +377,8 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
 
     c = cfg.collector
     metrics_csv = MetricsCSV(run_dir / "metrics.csv", resume_frames=frames if ckpt else None)
+    evals_csv = MetricsCSV(run_dir / "evals.csv", resume_frames=frames if ckpt else None, columns=EVAL_COLUMNS,
+                           key="eval_frames")
     logger = make_logger(cfg.logger.backend, run_dir, exp_name=f"{cfg.agent.name}_{cfg.scenario.name}")
     if logger is not None and ckpt is None:
         logger.log_hparams(cfg)
@@ -394,6 +397,14 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
                           background=bool(cfg.eval.background), on_result=on_eval,
                           record=getattr(logger, "recording", None))
     last_path = run_dir / "checkpoints" / "last.pt"
+
+    def drain_evals() -> dict | None:
+        """Each finished evaluation gets its evals.csv row; returns the latest one's row (metrics.csv repeats it)."""
+        row = None
+        while eval_results:
+            row = _eval_row(eval_results.pop(0))
+            evals_csv.write({**row, "frames": frames})
+        return row
 
     def checkpoint(name: str, with_replay: bool) -> None:
         atomic_save(
@@ -510,9 +521,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
                         next_eval = _next_multiple(frames, every_eval)
                     if frames >= total and evaluator.pending:
                         evaluator.wait()  # the last periodic evaluation goes into the last row (it used to be lost)
-                    if eval_results:
-                        last_eval = _eval_row(eval_results.pop())
-                        eval_results.clear()
+                    last_eval = drain_evals() or last_eval
 
                     if frames >= next_log or frames >= total:
                         elapsed = time.perf_counter() - t_start
@@ -551,7 +560,9 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
             checkpoint("last.pt", with_replay=bool(cfg.checkpoint.save_replay))
             if stop.received is not None:
                 evaluator.wait(timeout=10.0, raise_errors=False)
+                drain_evals()
                 metrics_csv.close()
+                evals_csv.close()
                 raise RunInterrupted(stop.name, 128 + stop.received, frames, run_dir)
         checkpoint("final.pt", with_replay=False)
     elif not (run_dir / "checkpoints" / "final.pt").exists():  # resumed after its last batch, before final.pt
@@ -595,7 +606,9 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
         **stats.row(),
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    drain_evals()
     metrics_csv.close()
+    evals_csv.close()
     if logger is not None and hasattr(logger, "close"):
         logger.close()
     print(f"\n{cfg.agent.name} on {cfg.scenario.name}: {frames} frames, {updates} updates in {elapsed:.0f} s "

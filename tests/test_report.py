@@ -251,6 +251,25 @@ def results(tmp_path_factory):
     return res
 
 
+def test_first_reaching_reads_every_evaluation_from_evals_csv(tmp_path):
+    """metrics.csv repeats the latest evaluation per log row, so one that finished between two rows behind another
+    is missing there (1500 frames here); evals.csv, written by the same MetricsCSV, has each, and wins."""
+    from nav.logging import EVAL_COLUMNS, MetricsCSV
+    from nav.report import first_reaching
+
+    _metrics(tmp_path, [[_row(1000, 10, 1000, 50), _row(2000, 20, 2000, 60), _row(3000, 30, 3000, 100)]])
+    assert first_reaching(tmp_path / "metrics.csv", 95)["frames"] == 3000
+    m = MetricsCSV(tmp_path / "evals.csv", columns=EVAL_COLUMNS, key="eval_frames")
+    for f, s in ((1000, 50.0), (1500, 95.0), (2000, 60.0), (3000, 100.0)):
+        m.write({"eval_frames": f, "eval_success": s, "frames": f + 100})
+    m.close()
+    got = first_reaching(tmp_path / "metrics.csv", 95)
+    assert got["frames"] == 1500 and got["time_s"] == pytest.approx(15.0)
+    # a resume from 1800 frames drops the evaluations past it (they are run again), like metrics.csv's rows
+    MetricsCSV(tmp_path / "evals.csv", resume_frames=1800, columns=EVAL_COLUMNS, key="eval_frames").close()
+    assert list(pd.read_csv(tmp_path / "evals.csv")["eval_frames"]) == [1000, 1500]
+
+
 def test_learning_speed_per_run_and_cell(results):
     written = make_report([results], results / "report")
     runs = pd.read_csv(written["learning_speed_md"].parent / "learning_speed_runs.csv").set_index(["approach", "seed"])

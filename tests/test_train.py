@@ -113,6 +113,10 @@ def _check_eval_policies(run, final):
     rows = {int(r["eval_frames"]): float(r["eval_success"]) for r in read_metrics(run) if r["eval_frames"]}
     assert set(rows) <= set(snaps) and {200, 600} <= set(rows)  # each run's last evaluation is in its last row
     assert int(read_metrics(run)[-1]["eval_frames"]) == 600
+    with open(run / "evals.csv", newline="") as f:  # every evaluation exactly once across the resume, as tested
+        evals = {int(r["eval_frames"]): (float(r["eval_success"]), int(r["eval_trials"])) for r in csv.DictReader(f)}
+    assert evals == {f: (load_checkpoint(p)["eval"]["success"], 4) for f, p in snaps.items()}
+    assert all(evals[f][0] == v for f, v in rows.items())  # metrics.csv's rows repeat them
     last = load_checkpoint(snaps[600])
     assert last["kind"] == "policy" and last["frames"] == 600 and "loss" not in last["state"]
     final_policy, cfg = load_policy(final["path"])
