@@ -591,6 +591,29 @@ def training_clock(df):
     return np.r_[0.0, f], np.r_[0.0, t + offset]
 
 
+def periodic_evaluations(metrics_path, metrics=None):
+    """The periodic evaluations of a training run, in order: a DataFrame (eval_frames, eval_success), one row each.
+
+    From ``evals.csv`` beside ``metrics_path`` when there is one (every evaluation); runs from before it existed
+    have only metrics.csv, whose rows repeat the latest evaluation (deduplicated here by its frames; one that
+    finished between two log rows behind another is missing there). A row without ``eval_frames`` (older files)
+    keeps its log row's ``frames``."""
+    import pandas as pd
+
+    evals = pathlib.Path(metrics_path).with_name("evals.csv")
+    df = pd.read_csv(evals) if evals.is_file() else (metrics if metrics is not None else pd.read_csv(metrics_path))
+    if "eval_success" not in df:
+        return pd.DataFrame({"eval_frames": [], "eval_success": []})
+    ok = pd.to_numeric(df["eval_success"], errors="coerce").notna()
+    frames = df["eval_frames"] if "eval_frames" in df else pd.Series(np.nan, index=df.index)
+    if "frames" in df:
+        frames = frames.fillna(df["frames"])
+    out = pd.DataFrame({"eval_frames": pd.to_numeric(frames[ok], errors="coerce"),
+                        "eval_success": pd.to_numeric(df.loc[ok, "eval_success"])})
+    keep = ~out["eval_frames"].duplicated() | out["eval_frames"].isna()
+    return out[keep].reset_index(drop=True)
+
+
 def first_reaching(path, threshold: float = LEARNED_SUCCESS) -> dict:
     """When the periodic evaluation of a training run first reached ``threshold`` % success.
 
@@ -605,21 +628,17 @@ def first_reaching(path, threshold: float = LEARNED_SUCCESS) -> dict:
     none = {"status": "no_eval", "frames": None, "time_s": None}
     try:
         df = pd.read_csv(path)
-        evals = pathlib.Path(path).with_name("evals.csv")
-        ev = pd.read_csv(evals) if evals.is_file() else df
+        ev = periodic_evaluations(path, df)
     except Exception as e:
         print(f"[nav.report] cannot read {path}: {e}", file=sys.stderr)
         return none
-    if "eval_success" not in ev:
-        return none
-    ev = ev[pd.to_numeric(ev["eval_success"], errors="coerce").notna()]
     if ev.empty:
         return none
-    hit = ev[pd.to_numeric(ev["eval_success"], errors="coerce") >= threshold]
+    hit = ev[ev["eval_success"] >= threshold]
     if hit.empty:
         return {"status": "never", "frames": None, "time_s": None}
     row = hit.iloc[0]
-    at = next((float(row[c]) for c in ("eval_frames", "frames") if c in row and not _missing(row[c])), None)
+    at = None if _missing(row["eval_frames"]) else float(row["eval_frames"])
     clock = training_clock(df)
     time_s = float(np.interp(at, *clock)) if clock is not None and at is not None else None
     return {"status": "reached", "frames": at, "time_s": time_s}
@@ -698,6 +717,82 @@ def write_learning_speed_md(path, cells) -> None:
                      f"| {frames} | {wall} | {r.per_seed} |")
     if cells.empty:
         lines.append("| (no training runs with a metrics.csv found) | | | | | |")
+    pathlib.Path(path).write_text("\n".join(lines) + "\n")
+
+
+# ------------------------------------------------------------------------------------------ final vs periodic
+#: the periodic evaluations of the last quarter of a run's frames are its "late" ones (S2-S4: 150 000-200 000)
+LATE_FRACTION = 0.25
+
+
+def periodic_table(runs: list[dict], evals: list[dict]):
+    """Per Table I cell: the final policy's success (Table I's, one policy, 100 trials) beside the mean of the
+    periodic evaluations in the last ``LATE_FRACTION`` of training (each 4 x eval.trials_per_target trials of the
+    weights at its frame count) and the best periodic evaluation, over the seeds that have both.
+
+    Why: Table I, as the paper, scores one policy per seed, and these runs move a lot between snapshots (PDSRL S2
+    seed 1: 100 % at each of its last periodic evaluations, 32 % for final.pt 4 800 frames later). The late mean
+    averages over the policies of the end of training, so it tells whether a cell's number is the run or the
+    snapshot. The best periodic evaluation is selected on the same targets: an optimistic bound, not a result."""
+    import pandas as pd
+
+    final = {(s["approach"], s["scenario"], s["seed"]): s for s in evals if _is_table1(s)}
+    cells: dict[tuple, list[dict]] = {}
+    for r in _dedup_runs(runs):
+        f = final.get((r["approach"], r["scenario"], r["seed"]))
+        if f is None:
+            continue
+        try:
+            metrics = pd.read_csv(r["metrics_path"])
+            ev = periodic_evaluations(r["metrics_path"], metrics).dropna()
+        except Exception as e:
+            print(f"[nav.report] cannot read {r['metrics_path']}: {e}", file=sys.stderr)
+            continue
+        if ev.empty:
+            continue
+        total = max(float(ev["eval_frames"].max()), float(pd.to_numeric(metrics.get("frames"), errors="coerce").max()))
+        late = ev[ev["eval_frames"] >= (1.0 - LATE_FRACTION) * total]
+        best = ev.loc[ev["eval_success"].idxmax()]
+        cells.setdefault((r["scenario"], r["approach"]), []).append({
+            "seed": r["seed"], "final": float(f["success"]), "late": float(late["eval_success"].mean()),
+            "n_late": len(late), "best": float(best["eval_success"]), "best_frames": int(best["eval_frames"])})
+    rows = []
+    for (scen, a), ps in sorted(cells.items(), key=lambda kv: (_scenario_order(kv[0][0]), _approach_order(kv[0][1]))):
+        ps = sorted(ps, key=lambda p: p["seed"])
+        fm, lm = estimate([p["final"] for p in ps]), estimate([p["late"] for p in ps])
+        rows.append({"scenario": scen, "approach": a, "n_seeds": len(ps), "seeds": [p["seed"] for p in ps],
+                     **{f"final_{k}": v for k, v in fm.items() if k != "n"},
+                     **{f"late_{k}": v for k, v in lm.items() if k != "n"},
+                     "best_mean": float(np.mean([p["best"] for p in ps])),
+                     "n_late_evals": int(sum(p["n_late"] for p in ps)),
+                     "per_seed": "; ".join(f"{p['seed']}: {p['final']:.0f} / {p['late']:.0f} / {p['best']:.0f}"
+                                           + (f"@{p['best_frames'] / 1000:.0f}k" if p["best"] > 0 else "")
+                                           for p in ps)})
+    return pd.DataFrame(rows)
+
+
+def write_periodic_md(path, df) -> None:
+    lines = [
+        "# Final vs periodic evaluations — one policy per seed (Table I) against the end of training",
+        "",
+        f"*final*: Table I's number, the final policy on 100 trials. *late periodic*: the mean success of the periodic "
+        f"evaluations in the last {LATE_FRACTION:.0%} of the run's frames (each a different snapshot of the weights, "
+        "20 trials at the defaults). *best periodic*: the highest periodic evaluation, selected on the same targets "
+        "(optimistic). Mean [95% CI] over the seeds that have both; per seed: final / late / best@frames.",
+        "",
+        "| Scenario | Approach | seeds | final success % | late periodic success % | late − final | best periodic % "
+        "| per seed |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for _, r in df.iterrows():
+        n = int(r.n_seeds)
+        lines.append(
+            f"| {r.scenario.upper()} | {LABELS.get(r.approach, r.approach)} | {n} | "
+            f"{_fmt(r.final_mean, r.final_ci_low, r.final_ci_high, n)} | "
+            f"{_fmt(r.late_mean, r.late_ci_low, r.late_ci_high, n)} | {r.late_mean - r.final_mean:+.1f} | "
+            f"{r.best_mean:.1f} | {r.per_seed} |")
+    if df.empty:
+        lines.append("| (no training run with periodic evaluations and a final evaluation found) | | | | | | | |")
     pathlib.Path(path).write_text("\n".join(lines) + "\n")
 
 
@@ -846,6 +941,10 @@ def make_report(dirs, out=None) -> dict:
     sm.to_csv(out / "sampled.csv", index=False)
     write_sampled_md(out / "sampled.md", sm)
     written["sampled_md"] = out / "sampled.md"
+    pt = periodic_table(runs, evals)
+    pt.to_csv(out / "periodic.csv", index=False)
+    write_periodic_md(out / "periodic.md", pt)
+    written["periodic_md"] = out / "periodic.md"
     speed_runs, speed = learning_speed(runs)
     speed_runs.to_csv(out / "learning_speed_runs.csv", index=False)
     speed.to_csv(out / "learning_speed.csv", index=False)

@@ -270,6 +270,25 @@ def test_first_reaching_reads_every_evaluation_from_evals_csv(tmp_path):
     assert list(pd.read_csv(tmp_path / "evals.csv")["eval_frames"]) == [1000, 1500]
 
 
+def test_periodic_table_sets_the_late_evaluations_beside_the_final_one(results):
+    """periodic.md: per cell, Table I's final success beside the mean of the periodic evaluations of the last
+    quarter of each run's frames (one row per evaluation, not per log row) and the best one; runs without
+    periodic evaluations (PDDRL here) or without a final one (a crash) are left out."""
+    written = make_report([results], results / "report")
+    df = pd.read_csv(written["periodic_md"].with_suffix(".csv")).set_index(["scenario", "approach"])
+    # seed 0: evaluations 50 @2000 (logged twice), 100 @4000 and @6000 of 6000 frames: late (>= 4500) = 100
+    # seed 1: 50 @1000, 90 @2000, final 75; seed 2: 25, 95, final 100
+    r = df.loc[("s1", "pdsrl_p")]
+    assert r.n_seeds == 3 and r.n_late_evals == 3
+    assert r.final_mean == pytest.approx((100 + 75 + 100) / 3) and r.late_mean == pytest.approx((100 + 90 + 95) / 3)
+    assert r.best_mean == pytest.approx(95.0)
+    assert r.per_seed == "0: 100 / 100 / 100@4k; 1: 75 / 90 / 90@2k; 2: 100 / 95 / 95@2k"
+    assert df.loc[("s1", "ddpg")].per_seed == "1: 50 / 100 / 100@1k"  # seed 0 crashed: no final evaluation
+    assert ("s1", "pddrl") not in df.index
+    md = written["periodic_md"].read_text()
+    assert "| S1 | PDSRL-P | 3 | 91.7" in md and "| +3.3 |" in md
+
+
 def test_learning_speed_per_run_and_cell(results):
     written = make_report([results], results / "report")
     runs = pd.read_csv(written["learning_speed_md"].parent / "learning_speed_runs.csv").set_index(["approach", "seed"])
