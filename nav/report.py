@@ -754,6 +754,7 @@ def periodic_table(runs: list[dict], evals: list[dict]):
         late = ev[ev["eval_frames"] >= (1.0 - LATE_FRACTION) * total]
         best = ev.loc[ev["eval_success"].idxmax()]
         cells.setdefault((r["scenario"], r["approach"]), []).append({
+            "scenario": r["scenario"], "approach": r["approach"],
             "seed": r["seed"], "final": float(f["success"]), "late": float(late["eval_success"].mean()),
             "n_late": len(late), "best": float(best["eval_success"]), "best_frames": int(best["eval_frames"])})
     rows = []
@@ -768,10 +769,26 @@ def periodic_table(runs: list[dict], evals: list[dict]):
                      "per_seed": "; ".join(f"{p['seed']}: {p['final']:.0f} / {p['late']:.0f} / {p['best']:.0f}"
                                            + (f"@{p['best_frames'] / 1000:.0f}k" if p["best"] > 0 else "")
                                            for p in ps)})
-    return pd.DataFrame(rows)
+    per_run = [p for _, ps in sorted(cells.items(), key=lambda kv: (_scenario_order(kv[0][0]),
+                                                                   _approach_order(kv[0][1]))) for p in ps]
+    return (pd.DataFrame(per_run, columns=["scenario", "approach", "seed", "final", "late", "n_late", "best",
+                                           "best_frames"]), pd.DataFrame(rows))
 
 
-def write_periodic_md(path, df) -> None:
+def periodic_summary(per_run) -> str:
+    """One sentence over the runs where the final or the late periodic success is above 0 (a run at 0 in both
+    says nothing about their agreement): their mean and mean absolute difference, correlation, and large gaps."""
+    act = per_run[(per_run["final"] > 0) | (per_run["late"] > 0)]
+    if len(act) < 2:
+        return ""
+    d = act["late"] - act["final"]
+    corr = act[["late", "final"]].corr().iloc[0, 1]
+    return (f"Over the {len(act)} of {len(per_run)} runs where either is above 0: late − final {d.mean():+.1f} "
+            f"points on average (median {d.median():+.1f}), {d.abs().mean():.1f} in absolute value, correlation "
+            f"{corr:.2f}; {int((d.abs() >= 25).sum())} of them differ by 25 points or more.")
+
+
+def write_periodic_md(path, df, per_run=None) -> None:
     lines = [
         "# Final vs periodic evaluations — one policy per seed (Table I) against the end of training",
         "",
@@ -793,6 +810,13 @@ def write_periodic_md(path, df) -> None:
             f"{r.best_mean:.1f} | {r.per_seed} |")
     if df.empty:
         lines.append("| (no training run with periodic evaluations and a final evaluation found) | | | | | | | |")
+    if per_run is not None:
+        for name, part in (("all scenarios", per_run),
+                           *((f"{sc.upper()}", per_run[per_run["scenario"] == sc]) for sc in
+                             sorted(set(per_run["scenario"]), key=_scenario_order))):
+            line = periodic_summary(part)
+            if line:
+                lines += ["", f"**{name}.** {line}"]
     pathlib.Path(path).write_text("\n".join(lines) + "\n")
 
 
@@ -941,9 +965,10 @@ def make_report(dirs, out=None) -> dict:
     sm.to_csv(out / "sampled.csv", index=False)
     write_sampled_md(out / "sampled.md", sm)
     written["sampled_md"] = out / "sampled.md"
-    pt = periodic_table(runs, evals)
+    pt_runs, pt = periodic_table(runs, evals)
+    pt_runs.to_csv(out / "periodic_runs.csv", index=False)
     pt.to_csv(out / "periodic.csv", index=False)
-    write_periodic_md(out / "periodic.md", pt)
+    write_periodic_md(out / "periodic.md", pt, pt_runs)
     written["periodic_md"] = out / "periodic.md"
     speed_runs, speed = learning_speed(runs)
     speed_runs.to_csv(out / "learning_speed_runs.csv", index=False)

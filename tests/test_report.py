@@ -287,6 +287,11 @@ def test_periodic_table_sets_the_late_evaluations_beside_the_final_one(results):
     assert ("s1", "pddrl") not in df.index
     md = written["periodic_md"].read_text()
     assert "| S1 | PDSRL-P | 3 | 91.7" in md and "| +3.3 |" in md
+    # late - final per run: 0, +15, -5 (PDSRL-P), +50 (DDPG seed 1)
+    assert ("Over the 4 of 4 runs where either is above 0: late − final +15.0 points on average (median +7.5), "
+            "17.5 in absolute value") in md and "1 of them differ by 25 points or more" in md
+    runs = pd.read_csv(written["periodic_md"].parent / "periodic_runs.csv")
+    assert len(runs) == 4 and list(runs[runs.approach == "ddpg"][["seed", "final", "late"]].iloc[0]) == [1, 50, 100]
 
 
 def test_learning_speed_per_run_and_cell(results):
