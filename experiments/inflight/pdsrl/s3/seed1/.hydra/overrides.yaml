@@ -1,6 +1,0 @@
-- agent=pdsrl
-- scenario=s3
-- seed=1
-- collector.learner_threads=1
-- progress=false
-- resume=/work/nav_runs/table1/train/pdsrl/s3/seed1
