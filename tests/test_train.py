@@ -5,6 +5,7 @@ These start real collector worker processes (spawn), so each run costs a few sec
 
 import csv
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -86,6 +87,8 @@ def test_resume_continues_the_same_run(tmp_path):
     ck1 = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
     step1 = max(s["step"].item() for s in ck1["state"]["optim"]["actor"]["state"].values())
     assert ck1["replay"] is not None and ck1["frames"] == 300
+    twin = tmp_path.parent / f"{tmp_path.name}_twin"  # the same checkpoint, resumed a second time
+    shutil.copytree(tmp_path, twin)
     second = train(make_cfg("agent=sac", "collector.total_frames=600", "eval.keep_policies=all", f"resume={tmp_path}"),
                    tmp_path / "ignored")
     assert second["frames"] == 600 and second["updates"] > first["updates"]
@@ -94,6 +97,11 @@ def test_resume_continues_the_same_run(tmp_path):
     assert step2 == second["updates"] > step1 == first["updates"]  # Adam continued, not restarted
     assert [int(r["frames"]) for r in read_metrics(tmp_path)] == [100, 200, 300, 400, 500, 600]
     assert not (tmp_path / "ignored").exists()
+    # a resume is deterministic: the twin continues exactly as the run did (workers seeded seed + frames, RNG,
+    # replay and optimiser restored); PDSRL S3 seed 1 (FINDINGS) relies on it
+    train(make_cfg("agent=sac", "collector.total_frames=600", "logger=none", f"resume={twin}"), twin / "ignored")
+    keys = ["frames", "updates", "episodes", "episode_reward_ma", "loss_actor", "loss_value", "alpha", "q_mean"]
+    assert [[r[k] for k in keys] for r in read_metrics(twin)] == [[r[k] for k in keys] for r in read_metrics(tmp_path)]
     # a checkpoint of another agent is refused, naming it
     with pytest.raises(ValueError, match="agent='sac'"):
         train(make_cfg("agent=ddpg", "collector.total_frames=900", f"resume={tmp_path}"), tmp_path / "x")
