@@ -880,6 +880,62 @@ def fig_training_reward(runs, path) -> bool:
     return True
 
 
+def fig_periodic(runs, evals, path) -> bool:
+    """Each run's periodic evaluation success against frames (one line per seed) with its final 100-trial
+    evaluation as a star at the end, one panel per (training scenario, approach): the snapshot-to-snapshot spread
+    that ``periodic.md`` summarises, and how much one final number can sit above or below it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    final = {(s["approach"], s["scenario"], s["seed"]): s["success"] for s in evals if _is_table1(s)}
+    curves: dict[tuple, list] = {}
+    for r in _dedup_runs(runs):
+        try:
+            metrics = pd.read_csv(r["metrics_path"])
+            ev = periodic_evaluations(r["metrics_path"], metrics).dropna()
+        except Exception as e:
+            print(f"[nav.report] cannot read {r['metrics_path']}: {e}", file=sys.stderr)
+            continue
+        if ev.empty:
+            continue
+        end = float(pd.to_numeric(metrics.get("frames"), errors="coerce").max())
+        curves.setdefault((r["scenario"], r["approach"]), []).append(
+            (r["seed"], ev, end, final.get((r["approach"], r["scenario"], r["seed"]))))
+    if not curves:
+        return False
+    scenarios = sorted({k[0] for k in curves}, key=_scenario_order)
+    approaches = sorted({k[1] for k in curves}, key=_approach_order)
+    fig, axes = plt.subplots(len(scenarios), len(approaches), figsize=(2.3 * len(approaches), 2.0 * len(scenarios)),
+                             squeeze=False, sharey=True)
+    for i, scen in enumerate(scenarios):
+        for j, a in enumerate(approaches):
+            ax = axes[i][j]
+            for seed, ev, end, fin in sorted(curves.get((scen, a), []), key=lambda c: c[0]):
+                color = f"C{seed % 10}"
+                ax.plot(ev["eval_frames"] / 1000, ev["eval_success"], color=color, lw=1, label=f"seed {seed}")
+                if fin is not None:
+                    ax.plot([end / 1000], [fin], marker="*", ms=9, color=color, mec="k", mew=0.5, ls="none")
+            ax.set_ylim(-5, 105)
+            ax.grid(alpha=0.3)
+            ax.set_title(f"{scen.upper()} {LABELS.get(a, a)}", fontsize=8)
+            ax.tick_params(labelsize=7)
+            if i == len(scenarios) - 1:
+                ax.set_xlabel("frames (k)", fontsize=7)
+            if j == 0:
+                ax.set_ylabel("success %", fontsize=7)
+            if curves.get((scen, a)):
+                ax.legend(fontsize=5, loc="lower right")
+    fig.suptitle("Periodic evaluations (lines, 20 trials each) and the final evaluation (stars, 100 trials)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
+
+
 def _load_traj(s: dict):
     p = pathlib.Path(s["_dir"]) / "trajectories.npz"
     if not p.is_file():
@@ -977,6 +1033,8 @@ def make_report(dirs, out=None) -> dict:
     written.update(learning_speed_md=out / "learning_speed.md", learning_speed_csv=out / "learning_speed.csv")
     if fig_training_reward(runs, out / "fig4_training_reward.png"):
         written["fig4"] = out / "fig4_training_reward.png"
+    if fig_periodic(runs, evals, out / "fig_periodic_success.png"):
+        written["fig_periodic"] = out / "fig_periodic_success.png"
     for scen in sorted({s["scenario"] for s in evals}):
         p = out / f"fig5_trajectories_{pathlib.Path(scen).stem}.png"
         if fig_trajectories(evals, scen, p):

@@ -106,7 +106,8 @@ def test_table2_and_comparisons(sweep):
 
 def test_figures_exist(sweep):
     _, out, written = sweep
-    for name in ("fig4_training_reward.png", "fig5_trajectories_s1.png", "fig5_trajectories_extra.png"):
+    for name in ("fig4_training_reward.png", "fig5_trajectories_s1.png", "fig5_trajectories_extra.png",
+                 "fig_periodic_success.png"):
         p = out / name
         assert p.is_file() and p.stat().st_size > 5000, name
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
