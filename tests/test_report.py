@@ -106,12 +106,12 @@ def test_table2_and_comparisons(sweep):
 
 def test_figures_exist(sweep):
     _, out, written = sweep
-    for name in ("fig4_training_reward.png", "fig5_trajectories_s1.png", "fig5_trajectories_extra.png",
-                 "fig_periodic_success.png"):
+    for name in ("fig4_training_reward.png", "fig5_trajectories_s1.png", "fig5_trajectories_extra.png"):
         p = out / name
         assert p.is_file() and p.stat().st_size > 5000, name
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "fig4" in written
+    assert "fig_periodic" not in written  # no run here logged a periodic evaluation
 
 
 def test_training_runs_found_both_ways(sweep):
@@ -291,6 +291,8 @@ def test_periodic_table_sets_the_late_evaluations_beside_the_final_one(results):
     # late - final per run: 0, +15, -5 (PDSRL-P), +50 (DDPG seed 1)
     assert ("Over the 4 of 4 runs where either is above 0: late − final +15.0 points on average (median +7.5), "
             "17.5 in absolute value") in md and "1 of them differ by 25 points or more" in md
+    fig = written["fig_periodic"]
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig.stat().st_size > 5000
     runs = pd.read_csv(written["periodic_md"].parent / "periodic_runs.csv")
     assert len(runs) == 4 and list(runs[runs.approach == "ddpg"][["seed", "final", "late"]].iloc[0]) == [1, 50, 100]
 
