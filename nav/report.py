@@ -725,6 +725,22 @@ def write_learning_speed_md(path, cells) -> None:
 LATE_FRACTION = 0.25
 
 
+def _periodic_of(run: dict):
+    """(periodic evaluations, the run's last frame count) of a training run; None without any (or unreadable)."""
+    import pandas as pd
+
+    try:
+        metrics = pd.read_csv(run["metrics_path"])
+        ev = periodic_evaluations(run["metrics_path"], metrics).dropna()
+    except Exception as e:
+        print(f"[nav.report] cannot read {run['metrics_path']}: {e}", file=sys.stderr)
+        return None
+    if ev.empty:
+        return None
+    frames = pd.to_numeric(metrics["frames"], errors="coerce").max() if "frames" in metrics else np.nan
+    return ev, max(float(ev["eval_frames"].max()), float(np.nan_to_num(frames)))
+
+
 def periodic_table(runs: list[dict], evals: list[dict]):
     """Per Table I cell: the final policy's success (Table I's, one policy, 100 trials) beside the mean of the
     periodic evaluations in the last ``LATE_FRACTION`` of training (each 4 x eval.trials_per_target trials of the
@@ -742,15 +758,10 @@ def periodic_table(runs: list[dict], evals: list[dict]):
         f = final.get((r["approach"], r["scenario"], r["seed"]))
         if f is None:
             continue
-        try:
-            metrics = pd.read_csv(r["metrics_path"])
-            ev = periodic_evaluations(r["metrics_path"], metrics).dropna()
-        except Exception as e:
-            print(f"[nav.report] cannot read {r['metrics_path']}: {e}", file=sys.stderr)
+        got = _periodic_of(r)
+        if got is None:
             continue
-        if ev.empty:
-            continue
-        total = max(float(ev["eval_frames"].max()), float(pd.to_numeric(metrics.get("frames"), errors="coerce").max()))
+        ev, total = got
         late = ev[ev["eval_frames"] >= (1.0 - LATE_FRACTION) * total]
         best = ev.loc[ev["eval_success"].idxmax()]
         cells.setdefault((r["scenario"], r["approach"]), []).append({
@@ -888,20 +899,14 @@ def fig_periodic(runs, evals, path) -> bool:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import pandas as pd
 
     final = {(s["approach"], s["scenario"], s["seed"]): s["success"] for s in evals if _is_table1(s)}
     curves: dict[tuple, list] = {}
     for r in _dedup_runs(runs):
-        try:
-            metrics = pd.read_csv(r["metrics_path"])
-            ev = periodic_evaluations(r["metrics_path"], metrics).dropna()
-        except Exception as e:
-            print(f"[nav.report] cannot read {r['metrics_path']}: {e}", file=sys.stderr)
+        got = _periodic_of(r)
+        if got is None:
             continue
-        if ev.empty:
-            continue
-        end = float(pd.to_numeric(metrics.get("frames"), errors="coerce").max())
+        ev, end = got
         curves.setdefault((r["scenario"], r["approach"]), []).append(
             (r["seed"], ev, end, final.get((r["approach"], r["scenario"], r["seed"]))))
     if not curves:
