@@ -1,0 +1,5 @@
+- agent=pddrl
+- scenario=s3
+- seed=1
+- collector.learner_threads=1
+- progress=false
