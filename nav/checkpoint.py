@@ -229,6 +229,14 @@ def load_policy(path: str | Path, device: str = "cpu"):
 KEEP_POLICIES = ("none", "best", "all")
 
 
+def check_keep_policies(keep) -> str:
+    """``keep`` if it is one of KEEP_POLICIES, else a ValueError naming it (train's validate_cfg calls this before
+    a run starts; EvalPolicyKeeper again, for callers of its own)."""
+    if keep not in KEEP_POLICIES:
+        raise ValueError(f"eval.keep_policies={keep!r} is not one of {KEEP_POLICIES}")
+    return keep
+
+
 class EvalPolicyKeeper:
     """Keeps the weights of the policy that each periodic evaluation tested, in ``<run>/eval_policies/``:
     ``best.pt``, the one with the highest success so far (a tie goes to the later one), and with ``keep="all"``
@@ -247,10 +255,8 @@ class EvalPolicyKeeper:
     """
 
     def __init__(self, run_dir: str | Path, keep: str, header: dict):
-        if keep not in KEEP_POLICIES:
-            raise ValueError(f"eval.keep_policies={keep!r} is not one of {KEEP_POLICIES}")
         self.dir = Path(run_dir) / "eval_policies"
-        self.keep, self.header = keep, dict(header)
+        self.keep, self.header = check_keep_policies(keep), dict(header)
         self.best = -math.inf
         if keep != "none" and (self.dir / "best.pt").is_file():
             try:

@@ -330,6 +330,11 @@ def _scenario_order(scen: str) -> tuple[int, str]:
     return (order.index(scen) if scen in order else len(order), scen)
 
 
+def _cell_order(cell: tuple[str, str]) -> tuple:
+    """Sort key of a (scenario, approach) cell: Table I's rows, then its columns."""
+    return (_scenario_order(cell[0]), _approach_order(cell[1]))
+
+
 def _missing(x) -> bool:
     return x is None or (isinstance(x, float) and math.isnan(x))
 
@@ -532,7 +537,7 @@ def sampled_table(evals: list[dict], sampled: list[dict]):
         if d is not None:
             pairs.setdefault((s["scenario"], s["approach"]), []).append((d, s))
     rows = []
-    for (scen, a), ps in sorted(pairs.items(), key=lambda kv: (_scenario_order(kv[0][0]), _approach_order(kv[0][1]))):
+    for (scen, a), ps in sorted(pairs.items(), key=lambda kv: _cell_order(kv[0])):
         ps = sorted(ps, key=lambda p: p[0]["seed"])
         dm, sm = estimate([d["success"] for d, _ in ps]), estimate([s["success"] for _, s in ps])
         diff = estimate([s["success"] - d["success"] for d, s in ps])
@@ -753,7 +758,7 @@ def periodic_table(runs: list[dict], evals: list[dict]):
     import pandas as pd
 
     final = {(s["approach"], s["scenario"], s["seed"]): s for s in evals if _is_table1(s)}
-    cells: dict[tuple, list[dict]] = {}
+    cells: dict[tuple, list[dict]] = {}  # in _dedup_runs' order: by cell (_cell_order), then seed
     for r in _dedup_runs(runs):
         f = final.get((r["approach"], r["scenario"], r["seed"]))
         if f is None:
@@ -769,8 +774,7 @@ def periodic_table(runs: list[dict], evals: list[dict]):
             "seed": r["seed"], "final": float(f["success"]), "late": float(late["eval_success"].mean()),
             "n_late": len(late), "best": float(best["eval_success"]), "best_frames": int(best["eval_frames"])})
     rows = []
-    for (scen, a), ps in sorted(cells.items(), key=lambda kv: (_scenario_order(kv[0][0]), _approach_order(kv[0][1]))):
-        ps = sorted(ps, key=lambda p: p["seed"])
+    for (scen, a), ps in cells.items():
         fm, lm = estimate([p["final"] for p in ps]), estimate([p["late"] for p in ps])
         rows.append({"scenario": scen, "approach": a, "n_seeds": len(ps), "seeds": [p["seed"] for p in ps],
                      **{f"final_{k}": v for k, v in fm.items() if k != "n"},
@@ -780,8 +784,7 @@ def periodic_table(runs: list[dict], evals: list[dict]):
                      "per_seed": "; ".join(f"{p['seed']}: {p['final']:.0f} / {p['late']:.0f} / {p['best']:.0f}"
                                            + (f"@{p['best_frames'] / 1000:.0f}k" if p["best"] > 0 else "")
                                            for p in ps)})
-    per_run = [p for _, ps in sorted(cells.items(), key=lambda kv: (_scenario_order(kv[0][0]),
-                                                                   _approach_order(kv[0][1]))) for p in ps]
+    per_run = [p for ps in cells.values() for p in ps]
     return (pd.DataFrame(per_run, columns=["scenario", "approach", "seed", "final", "late", "n_late", "best",
                                            "best_frames"]), pd.DataFrame(rows))
 

@@ -39,11 +39,11 @@ from tqdm import tqdm
 from nav.agents import ALGOS, actor_saturation
 from nav.checkpoint import (
     FORMAT,
-    KEEP_POLICIES,
     CheckpointError,
     EvalPolicyKeeper,
     atomic_save,
     check_compatible,
+    check_keep_policies,
     load_checkpoint,
     resolve_checkpoint_path,
     rng_state,
@@ -144,9 +144,7 @@ def validate_cfg(cfg: DictConfig) -> None:
     if threads is not None and threads != "auto" and (
             isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ValueError(f"collector.learner_threads={threads!r} must be auto, null or an integer >= 1")
-    keep = cfg.eval.get("keep_policies", "best")
-    if keep not in KEEP_POLICIES:
-        raise ValueError(f"eval.keep_policies={keep!r} is not one of {KEEP_POLICIES}")
+    check_keep_policies(cfg.eval.get("keep_policies", "best"))
     validate_replay_cfg(cfg.replay)
     if cfg.env.get("after_goal", "start") not in AFTER_GOAL:
         raise ValueError(f"env.after_goal={cfg.env.after_goal!r} is not one of {', '.join(AFTER_GOAL)}")
