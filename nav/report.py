@@ -41,7 +41,11 @@ runs are listed with their exit code and last log line), ``table1_detail.csv`` (
 ``comparisons.md`` / ``.csv`` (``torchrl.collectors.paired_comparison`` of the
 distributional vs scalar critics and prioritized vs uniform replay, paired by seed, or by trial with one
 seed), ``learning_speed.md`` / ``.csv`` (per cell: frames and wall time until the periodic evaluation first
-reached >= 95 % success, see ``first_reaching``; ``learning_speed_runs.csv`` per run), ``fig4_training_reward.png`` and ``fig5_trajectories_<scenario>.png`` (one per evaluated scenario).
+reached >= 95 % success, see ``first_reaching``; ``learning_speed_runs.csv`` per run), ``periodic.md`` /
+``periodic.csv`` / ``periodic_runs.csv`` (per cell and seed: Table I's final success beside the mean of the
+periodic evaluations of the last ``LATE_FRACTION`` of training and the best one, read from ``evals.csv`` or else
+the deduplicated ``metrics.csv``), ``fig4_training_reward.png``, ``fig_periodic_success.png`` (every run's periodic
+curve with its final evaluation) and ``fig5_trajectories_<scenario>.png`` (one per evaluated scenario).
 """
 
 from __future__ import annotations
