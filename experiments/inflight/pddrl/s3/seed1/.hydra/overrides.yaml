@@ -1,5 +1,0 @@
-- agent=pddrl
-- scenario=s3
-- seed=1
-- collector.learner_threads=1
-- progress=false
