@@ -35,7 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
-GOAL, COLLISION, TIMEOUT = 1, 2, 3  # nav.evaluate's outcome codes (trials.csv `outcome_code`)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from nav.protocol import OUTCOMES  # noqa: E402  (the evaluation's outcome codes, trajectories.npz `outcome`)
+
+GOAL, COLLISION, TIMEOUT = ({v: k for k, v in OUTCOMES.items()}[name] for name in ("goal", "collision", "timeout"))
 DISTRIBUTIONAL = ("pdsrl", "pdsrl_p", "pddrl", "pddrl_p")
 
 
@@ -61,15 +64,14 @@ def classify_trials(poses: np.ndarray, steps: np.ndarray, outcome: np.ndarray, w
     return labels
 
 
-def _late_mean(metrics: Path, column: str, fraction: float = 0.1) -> float:
-    if not metrics.is_file():
-        return math.nan
-    with metrics.open() as f:
-        rows = [r for r in csv.DictReader(f) if r.get(column) not in (None, "", "nan")]
-    if not rows:
-        return math.nan
-    tail = rows[-max(1, int(len(rows) * fraction)):]
-    return float(np.mean([float(r[column]) for r in tail]))
+def _late_means(metrics: Path, columns: tuple[str, ...], fraction: float = 0.1) -> dict[str, float]:
+    """Per column, the mean of its last ``fraction`` of logged values (NaN where the run logs none)."""
+    rows = list(csv.DictReader(metrics.read_text().splitlines())) if metrics.is_file() else []
+    out = {}
+    for column in columns:
+        vals = [float(r[column]) for r in rows if r.get(column) not in (None, "", "nan")]
+        out[column] = float(np.mean(vals[-max(1, int(len(vals) * fraction)):])) if vals else math.nan
+    return out
 
 
 def run_rows(results: Path, window: int, radius: float) -> list[dict]:
@@ -92,7 +94,7 @@ def run_rows(results: Path, window: int, radius: float) -> list[dict]:
             s = json.loads(sampled.read_text())
             row.update(sampled_success=s["success"], sampled_collision=s["collision"], sampled_timeout=s["timeout"],
                        gain=s["success"] - det["success"])
-        row.update(entropy=_late_mean(run / "metrics.csv", "entropy"), alpha=_late_mean(run / "metrics.csv", "alpha"))
+        row.update(_late_means(run / "metrics.csv", ("entropy", "alpha")))
         rows.append(row)
     return rows
 
@@ -111,6 +113,7 @@ def _group_stats(name: str, g: list[dict]) -> dict:
     fails = sum(100 - r["det_goal"] for r in g)
     stalls = sum(r["det_stall"] for r in g)
     with_sampled = [r for r in g if "gain" in r]
+    sampled_stalls = sum(r["det_stall"] for r in with_sampled)
     return {
         "group": name, "runs": len(g), "sampled_runs": len(with_sampled),
         **{k: float(np.mean([r[k] for r in g])) for k in ("det_goal", "det_stall", "det_moving", "det_collision",
@@ -118,8 +121,7 @@ def _group_stats(name: str, g: list[dict]) -> dict:
         "gain": float(np.mean([r["gain"] for r in with_sampled])) if with_sampled else math.nan,
         "stall_share_of_failures": 100.0 * stalls / fails if fails else math.nan,
         # points of success gained per point of deterministic stalls, summed over the group's runs
-        "gain_per_stall": (sum(r["gain"] for r in with_sampled) / sum(r["det_stall"] for r in with_sampled)
-                           if with_sampled and sum(r["det_stall"] for r in with_sampled) else math.nan),
+        "gain_per_stall": sum(r["gain"] for r in with_sampled) / sampled_stalls if sampled_stalls else math.nan,
         "fit": fit([r["det_stall"] for r in with_sampled], [r["gain"] for r in with_sampled]),
     }
 
