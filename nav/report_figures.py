@@ -1,0 +1,182 @@
+"""The report's figures (paper Fig. 4 and Fig. 5/6, and the periodic-evaluation panel), drawn from what
+``nav.report`` discovered: its training-run and evaluation dicts (see ``nav.report``'s docstring for the layout).
+
+Kept apart from ``nav.report`` so the tables read without the plotting code; matplotlib is imported only when a
+figure is drawn (a report without figures needs no display backend).
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import sys
+
+import numpy as np
+
+from nav.report import (
+    APPROACHES,
+    EXTRA,
+    LABELS,
+    TABLE1_SCENARIOS,
+    _approach_order,
+    _dedup_runs,
+    _is_table1,
+    _periodic_of,
+    _scenario_order,
+)
+
+
+def read_reward_curve(path):
+    """(frames, moving-average episode reward) from a metrics.csv; tolerant of missing columns."""
+    import pandas as pd
+
+    try:
+        df = pd.read_csv(path)
+    except Exception as e:
+        print(f"[nav.report] cannot read {path}: {e}", file=sys.stderr)
+        return None
+    if df.empty:
+        return None
+    if "episode_reward_ma" in df:
+        y = df["episode_reward_ma"]
+    else:
+        col = next((c for c in ("episode_reward", "reward_ma", "eval_reward", "reward") if c in df), None)
+        if col is None:
+            return None
+        y = df[col].rolling(10, min_periods=1).mean()
+    x = df["frames"] if "frames" in df else pd.Series(np.arange(len(df)))
+    ok = y.notna() & x.notna()
+    return x[ok].to_numpy(float), y[ok].to_numpy(float)
+
+
+def fig_training_reward(runs, path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenarios = [s for s in (*TABLE1_SCENARIOS, EXTRA) if any(r["scenario"] == s for r in runs)]
+    scenarios += sorted({r["scenario"] for r in runs} - set(scenarios))
+    if not scenarios:
+        return False
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(4.5 * len(scenarios), 3.6), squeeze=False)
+    for ax, scen in zip(axes[0], scenarios, strict=True):
+        for k, a in enumerate([*APPROACHES, *sorted({r["approach"] for r in runs} - set(APPROACHES))]):
+            curves = [read_reward_curve(r["metrics_path"]) for r in runs if r["scenario"] == scen and r["approach"] == a]
+            curves = [c for c in curves if c is not None and len(c[0])]
+            if not curves:
+                continue
+            hi = min(c[0].max() for c in curves)
+            lo = max(c[0].min() for c in curves)
+            grid = np.linspace(lo, hi, 200) if hi > lo else np.array([lo])
+            ys = np.stack([np.interp(grid, *c) for c in curves])
+            color = f"C{k % 10}"
+            ax.plot(grid, ys.mean(0), color=color, label=f"{LABELS.get(a, a)} ({len(curves)})")
+            if len(curves) > 1:
+                ax.fill_between(grid, ys.min(0), ys.max(0), color=color, alpha=0.15)
+        ax.set_title(f"{scen.upper()}: moving-average training reward")
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("episode reward (MA)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def fig_periodic(runs, evals, path) -> bool:
+    """Each run's periodic evaluation success against frames (one line per seed) with its final 100-trial
+    evaluation as a star at the end, one panel per (training scenario, approach): the snapshot-to-snapshot spread
+    that ``periodic.md`` summarises, and how much one final number can sit above or below it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    final = {(s["approach"], s["scenario"], s["seed"]): s["success"] for s in evals if _is_table1(s)}
+    curves: dict[tuple, list] = {}
+    for r in _dedup_runs(runs):
+        got = _periodic_of(r)
+        if got is None:
+            continue
+        ev, end = got
+        curves.setdefault((r["scenario"], r["approach"]), []).append(
+            (r["seed"], ev, end, final.get((r["approach"], r["scenario"], r["seed"]))))
+    if not curves:
+        return False
+    scenarios = sorted({k[0] for k in curves}, key=_scenario_order)
+    approaches = sorted({k[1] for k in curves}, key=_approach_order)
+    fig, axes = plt.subplots(len(scenarios), len(approaches), figsize=(2.3 * len(approaches), 2.0 * len(scenarios)),
+                             squeeze=False, sharey=True)
+    for i, scen in enumerate(scenarios):
+        for j, a in enumerate(approaches):
+            ax = axes[i][j]
+            for seed, ev, end, fin in sorted(curves.get((scen, a), []), key=lambda c: c[0]):
+                color = f"C{seed % 10}"
+                ax.plot(ev["eval_frames"] / 1000, ev["eval_success"], color=color, lw=1, label=f"seed {seed}")
+                if fin is not None:
+                    ax.plot([end / 1000], [fin], marker="*", ms=9, color=color, mec="k", mew=0.5, ls="none")
+            ax.set_ylim(-5, 105)
+            ax.grid(alpha=0.3)
+            ax.set_title(f"{scen.upper()} {LABELS.get(a, a)}", fontsize=8)
+            ax.tick_params(labelsize=7)
+            if i == len(scenarios) - 1:
+                ax.set_xlabel("frames (k)", fontsize=7)
+            if j == 0:
+                ax.set_ylabel("success %", fontsize=7)
+            if curves.get((scen, a)):
+                ax.legend(fontsize=5, loc="lower right")
+    fig.suptitle("Periodic evaluations (lines, 20 trials each) and the final evaluation (stars, 100 trials)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
+
+
+def _load_traj(s: dict):
+    p = pathlib.Path(s["_dir"]) / "trajectories.npz"
+    if not p.is_file():
+        return None
+    with np.load(p, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def fig_trajectories(evals, scenario, path) -> bool:
+    """Paper Fig. 5/6: the evaluation paths per approach over the arena (lowest seed of each approach)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nav import viz
+
+    cells = []
+    for a in [*APPROACHES, *sorted({s["approach"] for s in evals} - set(APPROACHES))]:
+        cand = sorted((s for s in evals if s["scenario"] == scenario and s["approach"] == a), key=lambda s: s["seed"])
+        for s in cand:
+            tr = _load_traj(s)
+            if tr is not None:
+                cells.append((a, s, tr))
+                break
+    if not cells:
+        return False
+    ncol = min(len(cells), 5)
+    nrow = math.ceil(len(cells) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(max(3.6 * ncol, 7.0), 3.6 * nrow + 0.4), squeeze=False)
+    for ax in axes.flat[len(cells):]:
+        ax.axis("off")
+    for ax, (a, s, tr) in zip(axes.flat, cells, strict=False):
+        arena = {k: tr[k] for k in ("obstacle_kind", "obstacle_name", "obstacle_xyyaw", "obstacle_size") if k in tr}
+        if "obstacle_kind" in arena:
+            viz.draw_arena(ax, arena, targets=tr.get("targets"), start_pose=tr.get("start_pose"))
+        viz.draw_trials(ax, tr["poses"][..., :2], tr["outcome"])
+        ax.set_title(f"{LABELS.get(a, a)} seed {s['seed']}: {s['success']:.0f}% goal", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"{scenario.upper()}: evaluation trajectories (green goal, red collision, orange timeout)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
