@@ -30,13 +30,12 @@ from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
-from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.data import Bounded
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.sac_eval_action import Recorder  # noqa: E402  (an actor net that records what it sees)
-from nav.agents import make_agent  # noqa: E402
+from nav.agents import critic_q, make_agent  # noqa: E402
 from nav.checkpoint import load_checkpoint, resolve_checkpoint_path  # noqa: E402
 from nav.envs.knobs import train_env_knobs  # noqa: E402
 from nav.protocol import evaluate_policy  # noqa: E402
@@ -51,25 +50,13 @@ def action_grid(grid: int) -> torch.Tensor:
 def q_values(loss, obs: torch.Tensor, actions: torch.Tensor, pairs: bool = False) -> torch.Tensor:
     """Q(s, a) for every (state, action) pair: obs [S, D], actions [A, 2] -> [S, A] (``pairs``: row i with
     action i, [S] -> [S, 1]). DDPG: the critic; PDDRL: the categorical critic's mean sum_j z_j p_j; SAC / PDSRL:
-    the min over the twin critics (of the quantiles' mean, or the Gaussian's mean), what their actor maximises."""
+    the min over the twin critics (of the quantiles' mean, or the Gaussian's mean), what their actor maximises
+    (``nav.agents.critic_q`` per critic)."""
     S, A = obs.shape[0], 1 if pairs else actions.shape[0]
-    if pairs:
-        td = TensorDict({"observation": obs, "action": actions}, [S])
-    else:
-        td = TensorDict({"observation": obs[:, None].expand(S, A, -1).reshape(S * A, -1),
-                         "action": actions[None].expand(S, A, -1).reshape(S * A, -1)}, [S * A])
-    if hasattr(loss, "value_network"):  # ddpg, pddrl
-        with loss.value_network_params.to_module(loss.value_network):
-            out = loss.value_network(td).get("state_action_value")
-        if out.shape[-1] > 1:  # categorical critic: expected value over the support
-            out = (out.softmax(-1) * loss.support).sum(-1, keepdim=True)
-        return out.reshape(S, A)
-    qs = []
-    for c in range(loss.num_qvalue_nets):
-        with loss.qvalue_network_params[c].to_module(loss.qvalue_network):
-            out = loss.qvalue_network(td.clone()).get("state_action_value")
-        qs.append(out[..., :1] if getattr(loss, "variant", None) == "gaussian" else out.mean(-1, keepdim=True))
-    return torch.stack(qs).min(0).values.reshape(S, A)
+    if not pairs:
+        obs = obs[:, None].expand(S, A, -1).reshape(S * A, -1)
+        actions = actions[None].expand(S, A, -1).reshape(S * A, -1)
+    return critic_q(loss, obs, actions).min(0).values.reshape(S, A)
 
 
 def study(run: Path, grid: int, trials_per_target: int) -> dict:

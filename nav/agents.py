@@ -454,6 +454,43 @@ def actor_saturation(agent: Agent, batch: TensorDictBase, threshold: float = 0.9
     return float((td.get("action").abs() > threshold).float().mean())
 
 
+def critic_q(loss, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """The expected return Q(s, a) of each critic at the pairs (obs[i], action[i]): [n_critics, B].
+
+    DDPG: its scalar critic (1 critic); PDDRL: the categorical critic's mean sum_j z_j p_j; SAC / PDSRL: each twin
+    critic (its scalar, the mean of its quantiles, or its Gaussian's mean). Read from the loss's own parameters
+    (``*_params``), which are what the updates train. Differentiable (wrap it in ``torch.no_grad`` to probe).
+    """
+    td = TensorDict({"observation": obs, "action": action}, [obs.shape[0]])
+    if hasattr(loss, "value_network"):  # ddpg, pddrl
+        with loss.value_network_params.to_module(loss.value_network):
+            out = loss.value_network(td).get("state_action_value")
+        if out.shape[-1] > 1:  # categorical critic: expected value over the support
+            out = (out.softmax(-1) * loss.support).sum(-1, keepdim=True)
+        return out[..., 0][None]
+    qs = []
+    for c in range(loss.num_qvalue_nets):
+        with loss.qvalue_network_params[c].to_module(loss.qvalue_network):
+            out = loss.qvalue_network(td.clone()).get("state_action_value")
+        qs.append(out[..., 0] if getattr(loss, "variant", None) == "gaussian" else out.mean(-1))
+    return torch.stack(qs)
+
+
+def critic_spread(agent: Agent, batch: TensorDictBase) -> float:
+    """max - min of Q(s, a) over the (s, a) rows of a replay batch, for the critic that varies least (the smaller
+    of the twins), for metrics.csv's ``q_spread``.
+
+    Why: a critic whose ReLUs have all died in one layer outputs its last bias for every input: q_spread is then
+    exactly 0, its gradients (and the actor's through it) are 0 too, and the run cannot recover. DDPG S4 seed 1
+    of the sweep did this at 6 000 of its 200 000 frames (experiments/FINDINGS.md); ``nav.train`` warns when it
+    sees it. One no-grad critic forward per log row.
+    """
+    work = batch.select("observation", "action").to(agent.device)
+    with torch.no_grad():
+        q = critic_q(agent.loss_module, work.get("observation"), work.get("action"))
+    return float((q.max(-1).values - q.min(-1).values).min())
+
+
 def update(agent: Agent, batch: TensorDictBase) -> TensorDict:
     """One gradient step of every optimiser + one soft target update; writes "td_error" [B] into ``batch``.
 

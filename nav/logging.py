@@ -22,7 +22,7 @@ METRIC_COLUMNS = (
     "beta", "priority_mean", "buffer_size",
     "sps", "updates_per_s", "time_collect", "time_train", "time_total",
     "eval_frames", "eval_success", "eval_collision", "eval_timeout", "eval_return", "eval_skipped", "nonfinite_updates",
-    "learner_threads", "actor_saturation",
+    "learner_threads", "actor_saturation", "q_spread",
 )
 
 # Columns of evals.csv: one row per periodic evaluation, every one of them. metrics.csv repeats the latest

@@ -36,7 +36,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 from tqdm import tqdm
 
-from nav.agents import ALGOS, actor_saturation
+from nav.agents import ALGOS, actor_saturation, critic_spread
 from nav.checkpoint import (
     FORMAT,
     CheckpointError,
@@ -426,6 +426,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
     max_bad = int(cfg.optim.get("max_nonfinite_updates", 0) or 0)
     learn_from = max(int(c.init_random_frames), batch_size)
     acc, acc_n, nonfinite = None, 0, 0
+    critic_dead_at = None  # the first log row whose q_spread is 0 (nav.agents.critic_spread), in this session
     t_collect = t_train = 0.0
     t_start = time.perf_counter()
     frames0, updates0 = frames, updates
@@ -532,6 +533,14 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
                         if acc_n:
                             row.update({k: float(v) / acc_n for k, v in acc.items()})
                             row["actor_saturation"] = actor_saturation(agent, sample)
+                            row["q_spread"] = critic_spread(agent, sample)
+                            if row["q_spread"] == 0.0 and critic_dead_at is None:
+                                critic_dead_at = frames
+                                tqdm.write(f"[nav.train] warning: at frame {frames} the critic gives every (s, a) "
+                                           f"of the batch the same Q ({row.get('q_mean', float('nan')):.4g}; "
+                                           f"q_spread 0): a layer of dead ReLUs, from which it gets no gradient "
+                                           f"and cannot recover. This run will not learn; another seed will "
+                                           f"(experiments/FINDINGS.md, DDPG S4 seed 1)", file=sys.stderr)
                             if cfg.replay.prioritized:
                                 row["beta"] = beta
                                 row["priority_mean"] = float(rb.sampler._sum_tree.query(0, len(rb)) / len(rb))
@@ -597,7 +606,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
         "updates": updates, "wall_time_s": elapsed, "sps": (frames - frames0) / max(elapsed, 1e-9),
         "updates_per_s": (updates - updates0) / max(t_train, 1e-9), "device": str(device),
         "precision": agent.precision, "compile": agent.compile or "false", "fused": agent.fused,  # as resolved (auto)
-        "cudagraphs": agent.cudagraphs,
+        "cudagraphs": agent.cudagraphs, "critic_dead_at": critic_dead_at,
         "final_eval": {k: final[k] for k in ("success", "collision", "timeout") if k in final},
         **({"final_eval_sample": {k: final_sample[k] for k in ("success", "collision", "timeout")}}
            if final_sample is not None else {}),

@@ -290,6 +290,31 @@ def test_actor_saturation_counts_the_eval_actions_in_tanhs_flat_tail(algo):
     assert "action" not in obs.keys()  # the batch itself is not written
 
 
+@pytest.mark.parametrize("algo", ["ddpg", "pddrl", "sac", "pdsrl"])
+def test_critic_spread_is_zero_exactly_when_a_critic_has_a_dead_layer(algo):
+    """metrics.csv's q_spread: > 0 for a fresh critic, exactly 0 once every ReLU of one critic's last hidden layer is
+    dead (its output is then its last bias for every input, as in DDPG S4 seed 1). With twin critics, one dead
+    critic is enough: the other still varies, and critic_q reports each."""
+    from nav.agents import critic_q, critic_spread
+
+    torch.manual_seed(0)
+    agent = make_agent(load_cfg(algo), spec())
+    loss = agent.loss_module
+    batch = obs_td(256).set("action", torch.rand(256, 2) * 2 - 1)
+    assert critic_spread(agent, batch) > 0.0
+    twins = not hasattr(loss, "value_network")
+    params = loss.qvalue_network_params if twins else loss.value_network_params
+    with torch.no_grad():
+        bias = params.get(("module", "4", "bias"))  # the last hidden layer (module.6 is the output layer)
+        (bias[0] if twins else bias).fill_(-1e3)  # pre-activations < 0 for every input: all 256 ReLUs dead
+    assert critic_spread(agent, batch) == 0.0
+    q = critic_q(loss, batch["observation"], batch["action"])
+    assert q.shape == (2 if twins else 1, 256)
+    if twins:
+        assert q[1].max() > q[1].min()  # the live twin
+    assert "state_action_value" not in batch.keys()  # the batch itself is not written
+
+
 def test_squashed_mean_eval_action_is_the_expected_tanh_action():
     """eval_action=mean returns E[tanh(u)], u ~ N(loc, std^2) (Gauss-Hermite); median returns tanh(loc). On a wide,
     saturating policy with loc ~ 0 they differ: the median is ~0, the mean follows the mass of the samples."""

@@ -55,6 +55,7 @@ def test_every_agent_trains_on_s1(agent, tmp_path):
     trained = [r for r in rows if r["loss_value"]]
     assert trained and all(float(r["loss_value"]) == float(r["loss_value"]) for r in trained)
     assert all(0.0 <= float(r["actor_saturation"]) <= 1.0 for r in trained)
+    assert all(float(r["q_spread"]) > 0.0 for r in trained) and summary["critic_dead_at"] is None
     if agent.endswith("_p"):
         assert float(trained[-1]["beta"]) > 0.4  # annealed towards 1
     # the checkpoint loads into an evaluation policy whose weights moved away from a fresh agent's
@@ -80,6 +81,20 @@ def test_every_agent_trains_on_s1(agent, tmp_path):
         assert summary["final_eval_sample"] == {k: s[k] for k in ("success", "collision", "timeout")}
     else:
         assert "final_eval_sample" not in summary
+
+
+def test_a_critic_that_stops_depending_on_its_input_is_reported_once(tmp_path, monkeypatch, capsys):
+    """q_spread 0 (nav.agents.critic_spread: a layer of dead ReLUs) warns once, at the first such log row, and the
+    run's summary.json names that frame."""
+    import nav.train as nav_train
+
+    monkeypatch.setattr(nav_train, "critic_spread", lambda agent, batch: 0.0)
+    summary = train(make_cfg("agent=ddpg"), tmp_path)
+    trained = [r for r in read_metrics(tmp_path) if r["loss_value"]]
+    assert len(trained) >= 2 and all(float(r["q_spread"]) == 0.0 for r in trained)
+    assert summary["critic_dead_at"] == int(trained[0]["frames"])
+    assert json.loads((tmp_path / "summary.json").read_text())["critic_dead_at"] == summary["critic_dead_at"]
+    assert capsys.readouterr().err.count("q_spread 0") == 1
 
 
 def test_resume_continues_the_same_run(tmp_path):
