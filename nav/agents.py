@@ -482,7 +482,7 @@ def critic_spread(agent: Agent, batch: TensorDictBase) -> float:
 
     Why: a critic whose ReLUs have all died in one layer outputs its last bias for every input: q_spread is then
     exactly 0, its gradients (and the actor's through it) are 0 too, and the run cannot recover. DDPG S4 seed 1
-    of the sweep did this at 6 000 of its 200 000 frames (experiments/FINDINGS.md); ``nav.train`` warns when it
+    of the sweep did this by 4 000 of its 200 000 frames (experiments/FINDINGS.md); ``nav.train`` warns when it
     sees it. One no-grad critic forward per log row.
     """
     work = batch.select("observation", "action").to(agent.device)

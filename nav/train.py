@@ -539,7 +539,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
                                 tqdm.write(f"[nav.train] warning: at frame {frames} the critic gives every (s, a) "
                                            f"of the batch the same Q ({row.get('q_mean', float('nan')):.4g}; "
                                            f"q_spread 0): a layer of dead ReLUs, from which it gets no gradient "
-                                           f"and cannot recover. This run will not learn; another seed will "
+                                           f"and cannot recover. This run will not learn: stop it and try another seed "
                                            f"(experiments/FINDINGS.md, DDPG S4 seed 1)", file=sys.stderr)
                             if cfg.replay.prioritized:
                                 row["beta"] = beta
