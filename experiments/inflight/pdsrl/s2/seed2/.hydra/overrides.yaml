@@ -1,0 +1,5 @@
+- agent=pdsrl
+- scenario=s2
+- seed=2
+- collector.learner_threads=1
+- progress=false

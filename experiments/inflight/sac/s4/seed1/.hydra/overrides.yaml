@@ -1,0 +1,5 @@
+- agent=sac
+- scenario=s4
+- seed=1
+- collector.learner_threads=1
+- progress=false
