@@ -79,7 +79,7 @@ env:
   after_goal: stay
 seed: 2
 device: auto
-resume: null
+resume: /work/nav_runs/table1/train/pdsrl/s2/seed2
 eval:
   every_frames: 5000
   trials_per_target: 5

@@ -118,10 +118,11 @@ hydra:
     - seed=2
     - collector.learner_threads=1
     - progress=false
+    - resume=/work/nav_runs/table1/train/pdsrl/s2/seed2
   job:
     name: train
     chdir: false
-    override_dirname: agent=pdsrl,collector.learner_threads=1,progress=false,scenario=s2,seed=2
+    override_dirname: agent=pdsrl,collector.learner_threads=1,progress=false,resume=/work/nav_runs/table1/train/pdsrl/s2/seed2,scenario=s2,seed=2
     id: ???
     num: ???
     config_name: train

@@ -3,3 +3,4 @@
 - seed=2
 - collector.learner_threads=1
 - progress=false
+- resume=/work/nav_runs/table1/train/pdsrl/s2/seed2

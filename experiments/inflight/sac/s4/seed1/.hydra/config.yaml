@@ -72,7 +72,7 @@ env:
   after_goal: stay
 seed: 1
 device: auto
-resume: null
+resume: /work/nav_runs/table1/train/sac/s4/seed1
 eval:
   every_frames: 5000
   trials_per_target: 5

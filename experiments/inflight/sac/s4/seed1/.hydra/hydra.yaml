@@ -118,10 +118,11 @@ hydra:
     - seed=1
     - collector.learner_threads=1
     - progress=false
+    - resume=/work/nav_runs/table1/train/sac/s4/seed1
   job:
     name: train
     chdir: false
-    override_dirname: agent=sac,collector.learner_threads=1,progress=false,scenario=s4,seed=1
+    override_dirname: agent=sac,collector.learner_threads=1,progress=false,resume=/work/nav_runs/table1/train/sac/s4/seed1,scenario=s4,seed=1
     id: ???
     num: ???
     config_name: train

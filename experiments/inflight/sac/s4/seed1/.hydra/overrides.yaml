@@ -3,3 +3,4 @@
 - seed=1
 - collector.learner_threads=1
 - progress=false
+- resume=/work/nav_runs/table1/train/sac/s4/seed1
