@@ -1,6 +1,0 @@
-- agent=sac
-- scenario=s4
-- seed=1
-- collector.learner_threads=1
-- progress=false
-- resume=/work/nav_runs/table1/train/sac/s4/seed1
