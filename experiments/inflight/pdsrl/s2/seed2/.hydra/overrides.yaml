@@ -1,6 +1,0 @@
-- agent=pdsrl
-- scenario=s2
-- seed=2
-- collector.learner_threads=1
-- progress=false
-- resume=/work/nav_runs/table1/train/pdsrl/s2/seed2

@@ -1,0 +1,5 @@
+- agent=pdsrl
+- scenario=s4
+- seed=2
+- collector.learner_threads=1
+- progress=false
