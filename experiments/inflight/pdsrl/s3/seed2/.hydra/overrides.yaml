@@ -1,5 +1,0 @@
-- agent=pdsrl
-- scenario=s3
-- seed=2
-- collector.learner_threads=1
-- progress=false
