@@ -23,7 +23,7 @@ learner thread, fp32, the same seed; the training log reproduces the sweep's row
   ``sat`` (``nav.agents.actor_saturation``) and ``coherence`` of dQ/da (``saturation_onset.coherence``, 256 states:
   1 when every state pushes the actor the same way, ~0.06 for independent directions).
 
-The first update at which ``live3`` reaches 0 is reported in the last line (JSON), with the trace around it.
+The first update at which ``live3`` reaches 0 is reported in the last line (JSON), with the trace's path.
 Only the measurement: no default changes on it.
 """
 
@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import sys
 import tempfile
@@ -81,7 +82,7 @@ def summarize(path: Path) -> dict:
             raise SystemExit(f"dead_critic.py --summarize: {path} is not a trace (no live3 column)")
         rows = [{k: float(v) for k, v in r.items()} for r in reader]
     live = [r["live3"] for r in rows]
-    drop = [0.0] + [max(0.0, a - b) for a, b in zip(live, live[1:], strict=False)]
+    drop = [0.0] + [max(0.0, a - b) for a, b in itertools.pairwise(live)]
     first = lambda cond: next((int(r["update"]) for r in rows if cond(r)), None)  # noqa: E731
     lost = lambda cond: int(sum(d for d, r in zip(drop, rows, strict=True) if cond(r)))  # noqa: E731
     return {"trace": path.stem, "updates": len(rows),
@@ -209,10 +210,12 @@ def main() -> None:
         return m
 
     nav.agents.update = traced_update
-    with tempfile.TemporaryDirectory() as tmp:
-        summary = train(cfg, Path(tmp) / "run")
-        log = (Path(tmp) / "run" / "metrics.csv").read_text()
-    nav.agents.update = real_update
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            summary = train(cfg, Path(tmp) / "run")
+            log = (Path(tmp) / "run" / "metrics.csv").read_text()
+    finally:
+        nav.agents.update = real_update
 
     with open(out, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
