@@ -14,6 +14,8 @@ The full setup is ``setup=authors`` (configs/setup/authors.yaml; its S1 runs are
 - c: the affine action map onto the paper's ranges (authors: tanh output in m/s and rad/s, clipped);
 - d: the paper's returns (1-step DDPG / SAC, 5-step PDSRL) bootstrapped with gamma^k (authors: 5-step everywhere,
   gamma in DDPG and DSAC);
+- d5: the bootstrap alone: 5-step returns kept, discounted by gamma^5 (the authors' gamma bug fixed). A no-op for
+  SAC and PDDRL, whose authors' code used gamma^5 already, so run it for DDPG and PDSRL-P;
 - e: final-layer U(+-3e-3) init and the default SAC-family actor init (authors: torch default; std 1 at the start);
 - h: 1 000 random warm-up frames and utd_ratio 1 (authors: none, 0.5; both at the paper's 30 000 updates on S1).
 
@@ -50,10 +52,13 @@ FACTORS: dict[str, tuple[str, tuple[str, ...]]] = {
     "c": ("affine action map (paper ranges)",
           ("env.action_map=affine", "env.v_range=[-0.12,0.15]", "env.w_max=1.0")),
     "d": ("paper returns: n-step as configured, gamma^k", ("agent.n_steps={n_steps}", "agent.bootstrap=gamma_n")),
+    "d5": ("5-step returns kept, bootstrapped with gamma^5 (the gamma bug fixed)", ("agent.bootstrap=gamma_n",)),
     "e": ("final-layer init 3e-3, default actor init", ("agent.final_layer_init=0.003", "agent.actor_init=default")),
     "h": ("1 000 random warm-up frames, utd_ratio 1", ("collector.init_random_frames=1000", "optim.utd_ratio=1.0")),
 }
-DEFAULT_ORDER = ("c", "a", "h", "b", "d", "e")  # expected to matter most first
+#: factor -> algorithms whose setup=authors value equals the paper value already (the cell would repeat the full row)
+NO_OP: dict[str, frozenset[str]] = {"d5": frozenset({"sac", "pddrl"})}
+DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "e")  # expected to matter most first
 PAPER_N_STEPS = {"ddpg": 1, "sac": 1, "pddrl": 5, "pdsrl": 5}
 FULL = "full"  # the row of the full setup=authors runs
 
@@ -76,6 +81,9 @@ def run(args) -> int:
     for factor in args.factors:
         groups: dict[tuple[str, ...], list[str]] = {}
         for approach in args.approaches:
+            if approach.removesuffix("_p") in NO_OP.get(factor, ()):
+                print(f"[setup_study] factor {factor} leaves {approach} as in the full setup: skipped", flush=True)
+                continue
             groups.setdefault(tuple(overrides(factor, approach)), []).append(approach)
         for ovs, approaches in groups.items():
             argv = ["--approaches", *approaches, "--scenarios", "s1", "--seeds", *map(str, args.seeds),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -64,3 +65,11 @@ def test_table_cli_writes_its_files(tmp_path):
     fake_run(full, "sac", 0, 100.0)
     assert st.main(["table", "--full", str(full), "--results", str(study), "--out", str(out)]) == 0
     assert {p.name for p in out.iterdir()} == {"table.md", "cells.csv", "fig_factors.png"}
+
+
+def test_d5_skips_exactly_the_algorithms_that_bootstrap_with_gamma_n_already():
+    import yaml
+
+    by_algo = yaml.safe_load((Path(__file__).parents[1] / "configs/setup/authors.yaml").read_text())["setup"]["bootstrap_by_algo"]
+    assert st.NO_OP["d5"] == {a for a, b in by_algo.items() if b == "gamma_n"}
+    assert st.overrides("d5", "ddpg") == ["setup=authors", "agent.bootstrap=gamma_n"]
