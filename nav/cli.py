@@ -69,12 +69,13 @@ def user_errors(prog: str, cleanup=None):
         sys.exit(USER_ERROR_EXIT)
 
 
-def check_hydra_overrides(prog: str, config_name: str, argv: list[str] | None = None) -> None:
+def check_hydra_overrides(prog: str, config_name: str, argv: list[str] | None = None, stored: bool = False) -> None:
     """Compose ``config_name`` with the command line's overrides before Hydra runs the job, so that an unknown
     group choice (``agent=nope``), an unknown key (``optim.lrr=1``) or an unparsable override gets one line naming
     it (and, for a choice, the valid ones) and exit code 2, instead of Hydra's 15-line report and exit 1. Multirun
-    sweeps (``-m``) and Hydra's own flags are left to Hydra."""
-    from hydra import compose, initialize_config_dir
+    sweeps (``-m``) and Hydra's own flags are left to Hydra. ``stored``: the primary config is in Hydra's
+    ConfigStore (registered by the caller, as nav.evaluate's is), not searched in configs/."""
+    from hydra import compose, initialize, initialize_config_dir
     from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
 
     from nav.resources import config_dir
@@ -84,7 +85,9 @@ def check_hydra_overrides(prog: str, config_name: str, argv: list[str] | None = 
         return
     overrides = [a for a in argv if not a.startswith("hydra.") and not a.startswith("hydra/")]
     try:
-        with initialize_config_dir(str(config_dir()), version_base="1.3"):
+        context = initialize(version_base="1.3", config_path=None) if stored else \
+            initialize_config_dir(str(config_dir()), version_base="1.3")
+        with context:
             compose(config_name, overrides=overrides)
     except MissingConfigException as e:
         print(f"{prog}: error: {_missing_choice(e, overrides)}", file=sys.stderr)

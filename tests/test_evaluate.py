@@ -248,3 +248,14 @@ def test_cli_rejects_unknown_agent_without_checkpoint(tmp_path):
 def test_user_mjcf_path_works():
     trials, s = evaluate_policy("bba", str(ROOT / "mjcf" / "s1.xml"), trials_per_target=1, seed=0)
     assert s["scenario_path"].endswith("s1.xml") and s["success"] == 100.0 and len(trials) == 4
+
+
+@pytest.mark.parametrize(("override", "line"), [
+    ("eval.trialz=1", "Could not override 'eval.trialz': Key 'trialz' is not in struct"),
+    ("eval.trials_per_target=x=", "Error parsing override 'eval.trials_per_target=x='")])
+def test_cli_unknown_key_or_bad_override_is_one_line_and_exit_2(tmp_path, override, line):
+    out = subprocess.run([sys.executable, "-m", "nav.evaluate", "agent=bba", override, f"out_dir={tmp_path / 'ev'}"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert out.stderr.strip() == f"nav.evaluate: error: {line}"
+    assert not (tmp_path / "ev").exists()

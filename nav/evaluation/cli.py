@@ -189,7 +189,7 @@ def run(cfg) -> dict:
     return summary
 
 
-def _register_config():
+def register_config():
     """configs/evaluate.yaml is the primary config, stored in Hydra's ConfigStore rather than searched in
     configs/: there ``agent`` and ``scenario`` are config groups of training, which would turn
     ``agent=bba`` / ``scenario=/my.xml`` into group overrides. Here they are plain values."""
@@ -224,7 +224,7 @@ def main() -> None:
     import hydra
     import torch
 
-    _register_config()
+    register_config()
 
     @hydra.main(version_base=None, config_path=None, config_name="evaluate")
     def _app(cfg):
