@@ -54,7 +54,8 @@ default to the reset values. Bug2's memory (``"bug2_*"``) is described in :class
 
 The command (v, w) is mapped back to the env's action in [-1, 1]^2 by inverting the env's affine scaling
 (``a = 2 (v - v_lo) / (v_hi - v_lo) - 1``), with the ranges read from the env (:func:`make_bba`), so the
-BBA runs through the same evaluation code as the learned agents.
+BBA runs through the same evaluation code as the learned agents. Under the env's ``action_map="clip"`` the
+action is the command itself (m/s, rad/s), so it is passed through.
 """
 
 
@@ -164,6 +165,11 @@ def command_to_action(cmd: torch.Tensor, v_range, w_range) -> torch.Tensor:
     return (2.0 * (cmd - lo) / (hi - lo) - 1.0).clamp(-1.0, 1.0)
 
 
+def to_action(cmd: torch.Tensor, v_range, w_range, action_map: str = "affine") -> torch.Tensor:
+    """The env's action for command (v, w): the inverse affine map, or the command itself under ``clip``."""
+    return cmd if action_map == "clip" else command_to_action(cmd, v_range, w_range)
+
+
 def action_to_command(action: torch.Tensor, v_range, w_range) -> torch.Tensor:
     """The env's scaling a in [-1, 1]^2 -> (v, w) (for checks and export contracts)."""
     lo = torch.tensor([v_range[0], w_range[0]], dtype=action.dtype, device=action.device)
@@ -188,9 +194,11 @@ class BBAPolicy(TensorDictModuleBase):
         action_key="action",
         threshold: float = 0.54,
         repeat_last: bool = True,
+        action_map: str = "affine",
     ):
         super().__init__()
         self.repeat_last = bool(repeat_last)
+        self.action_map = action_map
         self.v_range = tuple(float(x) for x in v_range)
         self.w_range = tuple(float(x) for x in w_range)
         self.threshold = threshold
@@ -223,7 +231,7 @@ class BBAPolicy(TensorDictModuleBase):
             repeat_last=self.repeat_last,
         )
         cmd = cmd.reshape(*batch, 2).to(obs.dtype)
-        td.set(self.action_key, command_to_action(cmd, self.v_range, self.w_range))
+        td.set(self.action_key, to_action(cmd, self.v_range, self.w_range, self.action_map))
         td.set("bba_last", cmd)
         td.set("bba_driving", new_driving.reshape(*batch, 1))
         return td
@@ -449,9 +457,10 @@ class Bug2Policy(TensorDictModuleBase):
     """
 
     def __init__(self, v_range=(-0.12, 0.15), w_range=(-1.0, 1.0), *, observation_key="observation",
-                 action_key="action", **params):
+                 action_key="action", action_map: str = "affine", **params):
         super().__init__()
         self.params = Bug2Params(**params)
+        self.action_map = action_map
         self.v_range = tuple(float(x) for x in v_range)
         self.w_range = tuple(float(x) for x in w_range)
         self.observation_key = observation_key
@@ -481,7 +490,7 @@ class Bug2Policy(TensorDictModuleBase):
         target = td.get("target").reshape(-1, 2).to(obs.dtype)
         state = self._state(td, pose[:, :2])
         cmd, new = bug2_step(lidar, pose, target, state, self.params, self.v_range[1])
-        td.set(self.action_key, command_to_action(cmd, self.v_range, self.w_range).reshape(*batch, 2))
+        td.set(self.action_key, to_action(cmd, self.v_range, self.w_range, self.action_map).reshape(*batch, 2))
         td.set("bug2_valid", torch.ones(*batch, 1, dtype=torch.bool, device=obs.device))
         td.set("bug2_mode", new.following.reshape(*batch, 1))
         td.set("bug2_start", new.start.reshape(*batch, 2))
@@ -496,10 +505,10 @@ _TABLE_KW = frozenset({"threshold", "repeat_last", "observation_key", "action_ke
 _BUG2_KW = frozenset({f.name for f in fields(Bug2Params)} | {"observation_key", "action_key"})
 
 
-def make_bba(env=None, variant: str = "bug2", v_range=None, w_range=None, **kwargs):
-    """Build the BBA with the action ranges of ``env`` (``env.v_range``/``w_range``, or those of its
-    simulator ``env.sim`` / ``env.base_env``), else the given ones, else the defaults of the env part
-    (read from ``nav.envs.sim.NavSim``'s signature, so the numbers live in one place).
+def make_bba(env=None, variant: str = "bug2", v_range=None, w_range=None, action_map=None, **kwargs):
+    """Build the BBA with the action ranges and action map of ``env`` (``env.v_range``/``w_range``/``action_map``,
+    or those of its simulator ``env.sim`` / ``env.base_env``), else the given ones, else the defaults of the env
+    part (read from ``nav.envs.sim.NavSim``'s signature, so the numbers live in one place).
 
     ``variant``: "bug2" (default, :class:`Bug2Policy`) or "table" (:class:`BBAPolicy`, the docs/design.md §5 rule table).
     ``kwargs`` are the options of configs/evaluate.yaml ``bba:``, which holds both variants' keys: those of
@@ -515,18 +524,20 @@ def make_bba(env=None, variant: str = "bug2", v_range=None, w_range=None, **kwar
     v = v_range if v_range is not None else _find_attr(env, "v_range")
     w = w_range if w_range is not None else _find_attr(env, "w_range")
     v, w = (v if v is not None else defaults[0]), (w if w is not None else defaults[1])
+    amap = action_map if action_map is not None else (_find_attr(env, "action_map", str) or "affine")
     if variant == "table":
-        return BBAPolicy(v, w, **{k: x for k, x in kwargs.items() if k in _TABLE_KW})
-    return Bug2Policy(v, w, **{k: x for k, x in kwargs.items() if k in _BUG2_KW})
+        return BBAPolicy(v, w, action_map=amap, **{k: x for k, x in kwargs.items() if k in _TABLE_KW})
+    return Bug2Policy(v, w, action_map=amap, **{k: x for k, x in kwargs.items() if k in _BUG2_KW})
 
 
-def _find_attr(env, name):
+def _find_attr(env, name, kind=tuple):
+    """``env``'s attribute ``name`` or that of its simulator, as ``kind``; None where none has it."""
     for obj in (env, getattr(env, "sim", None), getattr(env, "base_env", None),
                 getattr(getattr(env, "base_env", None), "sim", None)):
         if obj is not None:
             val = obj.__dict__.get(name) if hasattr(obj, "__dict__") else None
             if val is not None:
-                return tuple(val)
+                return kind(val)
     return None
 
 

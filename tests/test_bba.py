@@ -503,3 +503,20 @@ def test_bug2_on_other_scenarios(scenario):
     assert (trials["outcome"] == "goal").sum() >= (3 if scenario == "extra" else 4), trials[["target_index", "outcome"]]
     assert np.isfinite(trials["path_length"]).all() and (trials["path_length"] > 0).all()
     assert summary["success"] + summary["collision"] + summary["timeout"] == pytest.approx(100.0)
+
+
+@pytest.mark.parametrize("variant", ["bug2", "table"])
+def test_under_the_clip_action_map_the_action_is_the_command_and_reaches_goals(variant):
+    """action_map clip (setup=authors): the env reads the action as (v m/s, w rad/s), so the BBA passes its command
+    through instead of inverting the affine map; on S1 it still drives to its goals."""
+    from nav.envs import make_env
+
+    env = make_env("s1", num_envs=2, seed=0, action_map="clip", v_range=(-0.1, 0.12), w_range=(-1.5, 1.5),
+                   goal_radius=0.35)
+    pol = make_bba(env, variant=variant)
+    assert pol.action_map == "clip" and make_bba(make_env("s1", num_envs=1), variant=variant).action_map == "affine"
+    data = env.rollout(400, pol, break_when_any_done=False)
+    a = data["action"]
+    assert a[..., 0].max() <= 0.12 + 1e-6 and a[..., 0].max() > 0.09  # m/s: the command, not [-1, 1]
+    done = data["next", "done"].squeeze(-1)
+    assert (data["next", "outcome"][done] == 1).sum() >= 2

@@ -389,6 +389,15 @@ def test_gymnasium(gid):
     assert obs.shape == (26,) and "outcome" in info and isinstance(r, float)
 
 
+def test_gymnasium_action_space_follows_the_action_map():
+    clip = gymnasium.make("nav/S1-v0", action_map="clip", v_range=(-0.1, 0.12), w_range=(-1.5, 1.5)).unwrapped
+    np.testing.assert_allclose(clip.action_space.low, [-0.1, -1.5])
+    np.testing.assert_allclose(clip.action_space.high, [0.12, 1.5])
+    check_env(clip, skip_render_check=True)
+    affine = gymnasium.make("nav/S1-v0").unwrapped
+    assert (affine.action_space.low == -1).all() and (affine.action_space.high == 1).all()
+
+
 def test_gymnasium_matches_torchrl_core():
     g = gymnasium.make("nav/S2-v0").unwrapped
     e = make_env("s2", num_envs=1, seed=0)

@@ -1,6 +1,7 @@
 """Single-robot gymnasium view of the same navigation core (``NavSim`` with num_envs=1), docs/design.md §1-§2.
 
-Observation: Box(26) float32 (24 ranges, distance to target, heading error), action: Box([-1, 1]^2).
+Observation: Box(26) float32 (24 ranges, distance to target, heading error), action: Box([-1, 1]^2), or under
+``action_map="clip"`` the physical command box v_range x w_range (``nav.envs.knobs.action_box``).
 ``info`` carries "outcome" (0 running, 1 goal, 2 collision, 3 timeout), "pose" and "target". Truncation at
 ``max_steps`` (default 500) is done by the core (gymnasium's TimeLimit is not added). ``reset(options=...)``
 accepts ``{"start_pose": (x, y, yaw), "target": (x, y)}``; ``reset(seed=s)`` reseeds goals and noise knobs.
@@ -11,6 +12,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from nav.envs.knobs import action_box
 from nav.envs.sim import NUM_BEAMS, NavSim
 
 
@@ -25,7 +27,8 @@ class NavGymEnv(gym.Env):
         # distance to target: bounded by any arena we ship (< 10 m); 1000 m keeps user arenas valid
         high = np.concatenate([np.full(NUM_BEAMS, rmax), [1000.0, np.pi]]).astype(np.float32)
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+        low, high = action_box(knobs)
+        self.action_space = gym.spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
         self.render_mode = render_mode
 
     def _info(self, out):
