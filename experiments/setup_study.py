@@ -126,10 +126,10 @@ def run_stats(run_dir: Path) -> dict | None:
         return None
     s = json.loads(summary.read_text())
     trials = _trials(run_dir)
-    goals_per_k, sat = _training_mechanism(run_dir / "metrics.csv")
+    goals_per_k, sat, q_late = _training_mechanism(run_dir / "metrics.csv")
     return {"success": float(s["final_eval"]["success"]), "trials": trials,
             "online": (s.get("final_eval_online") or {}).get("success"), "frames": int(s["frames"]),
-            "goals_per_1k": goals_per_k, "saturation": sat}
+            "goals_per_1k": goals_per_k, "saturation": sat, "q_late": q_late}
 
 
 def _trials(run_dir: Path) -> int:
@@ -137,9 +137,13 @@ def _trials(run_dir: Path) -> int:
     return int(json.loads(t.read_text()).get("trials", 100)) if t.is_file() else 100
 
 
-def _training_mechanism(metrics: Path) -> tuple[float, float]:
+def _training_mechanism(metrics: Path) -> tuple[float, float, float]:
+    """(training goals per 1 000 frames, mean actor saturation and mean critic estimate ``q_mean`` over the last
+    quarter of the log). The returns lie in [-20, 200] (a goal's +200 ends the episode), so a late Q above 200
+    is an overestimate and one close to 200 a flat value front."""
+    nan = float("nan")
     if not metrics.is_file():
-        return float("nan"), float("nan")
+        return nan, nan, nan
     rows = list(csv.DictReader(metrics.open()))
     goals, prev_ep, frames = 0.0, 0, 0
     for r in rows:
@@ -147,9 +151,10 @@ def _training_mechanism(metrics: Path) -> tuple[float, float]:
         if r.get("episode_success_ma"):
             goals += (ep - prev_ep) * float(r["episode_success_ma"])
         prev_ep, frames = ep, int(float(r["frames"]))
-    sats = [float(r["actor_saturation"]) for r in rows[len(rows) * 3 // 4:] if r.get("actor_saturation")]
-    return (1000.0 * goals / frames if frames else float("nan"),
-            sum(sats) / len(sats) if sats else float("nan"))
+    late = rows[len(rows) * 3 // 4:]
+    return (1000.0 * goals / frames if frames else nan,
+            _mean(float(r["actor_saturation"]) for r in late if r.get("actor_saturation")),
+            _mean(float(r["q_mean"]) for r in late if r.get("q_mean")))
 
 
 def cells(full: Path, study: Path, approaches=APPROACHES, seeds=SEEDS) -> list[dict]:
@@ -176,6 +181,7 @@ def _summarise(runs: dict, base: dict | None) -> dict:
            "per_seed": succ, "wins": wins, "trials": trials,
            "goals_per_1k": _mean(r["goals_per_1k"] for r in runs.values()),
            "saturation": _mean(r["saturation"] for r in runs.values()),
+           "q_late": _mean(r.get("q_late") for r in runs.values()),
            "online": _mean(r["online"] for r in runs.values() if r["online"] is not None)}
     if base:
         bw = sum(round(r["success"] * r["trials"] / 100) for r in base.values())
@@ -195,17 +201,17 @@ def _fmt(x, spec=".1f") -> str:
 
 def table_md(rows: list[dict]) -> str:
     lines = ["| factor switched back | approach | seeds learned | mean success % (per seed) | Fisher p vs full | "
-             "online actor % | training goals / 1k frames | late actor saturation |",
-             "|---|---|---|---|---|---|---|---|"]
+             "online actor % | training goals / 1k frames | late actor saturation | late mean Q (returns <= 200) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for c in rows:
         name = "none (full setup=authors)" if c["factor"] == FULL else f"{c['factor']}: {FACTORS[c['factor']][0]}"
         if not c["n"]:
-            lines.append(f"| {name} | {c['approach']} | not run | | | | | |")
+            lines.append(f"| {name} | {c['approach']} | not run | | | | | | |")
             continue
         per = " / ".join(f"{s:.0f}" for s in c["per_seed"])
         lines.append(f"| {name} | {c['approach']} | {c['learned']} of {c['n']} | {c['mean']:.1f} ({per}) | "
                      f"{_fmt(c.get('p'), '.2g')} | {_fmt(c['online'])} | {_fmt(c['goals_per_1k'], '.2f')} | "
-                     f"{_fmt(c['saturation'], '.2f')} |")
+                     f"{_fmt(c['saturation'], '.2f')} | {_fmt(c['q_late'], '.0f')} |")
     return "\n".join(lines) + "\n"
 
 
@@ -219,11 +225,11 @@ def table(args) -> int:
         f"Fisher exact test of the pooled trial successes against the full setup's)\n\n" + md)
     with (out / "cells.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["factor", "approach", "seed", "success", "online_success", "goals_per_1k", "saturation"])
+        w.writerow(["factor", "approach", "seed", "success", "online_success", "goals_per_1k", "saturation", "q_late"])
         for c in rows:
             for k, r in c["runs"].items():
                 w.writerow([c["factor"], c["approach"], k, r["success"], r["online"], r["goals_per_1k"],
-                            r["saturation"]])
+                            r["saturation"], r["q_late"]])
     _plot(rows, out / "fig_factors.png")
     print(md, end="")
     return 0

@@ -35,8 +35,8 @@ def fake_run(root, approach, seed, success, online=None, trials=100):
         summary["final_eval_online"] = {"success": online}
     (d / "summary.json").write_text(json.dumps(summary))
     (d / "eval_final" / "summary.json").write_text(json.dumps({"trials": trials}))
-    (d / "metrics.csv").write_text("frames,episodes,episode_success_ma,actor_saturation\n"
-                                   "1000,10,0.5,0.2\n2000,30,1.0,0.4\n")
+    (d / "metrics.csv").write_text("frames,episodes,episode_success_ma,actor_saturation,q_mean\n"
+                                   "1000,10,0.5,0.2,150\n2000,30,1.0,0.4,330\n")
 
 
 def test_table_counts_learned_seeds_and_tests_against_the_full_setup(tmp_path):
@@ -54,6 +54,7 @@ def test_table_counts_learned_seeds_and_tests_against_the_full_setup(tmp_path):
     # (10 episodes x 0.5 + 20 x 1.0) goals in 2 000 frames; saturation: the last quarter of the rows
     assert f["goals_per_1k"] == pytest.approx(12.5)
     assert f["saturation"] == pytest.approx(0.4)
+    assert f["q_late"] == pytest.approx(330.0)  # the critic's estimate over the last quarter of the rows
     assert rows[("a", "ddpg")]["n"] == 0
     md = st.table_md(list(rows.values()))
     assert "| c: affine action map (paper ranges) | ddpg | 1 of 3 | 40.0 (0 / 100 / 20) |" in md
