@@ -25,10 +25,12 @@ Each factor's runs go to ``runs/setup_study/<factor>/`` and are exported to ``re
 ``nav.paper`` itself (resume, budget, grace, stash, export: its own machinery). ``table`` reads the exported
 summaries and writes ``experiments/results/setup_study/{table.md,cells.csv,fig_factors.png}``:
 factor x approach -> seeds that learn (final success >= ``LEARNED_AT``) out of those run, mean final success, and a
-two-sided Fisher exact p of the pooled trial successes (100 per seed) against the full setup's. Mechanism columns per
+two-sided Fisher exact p against the full setup's, twice: of the pooled trial successes (100 per seed; the trials of
+one seed are not independent, since a seed's policy either has learned or not, so this p is far too small) and of
+the seeds that learned (the honest one: with 3 seeds against 3 it cannot go below 0.1). Mechanism columns per
 cell: training goals per 1 000 frames (``metrics.csv``: the finished episodes of each log interval times the
-moving success rate at its end, an approximation), and the mean ``actor_saturation`` over the last quarter of
-training.
+moving success rate at its end, an approximation), and the mean ``actor_saturation`` and critic estimate ``q_mean``
+over the last quarter of training.
 """
 
 from __future__ import annotations
@@ -187,6 +189,8 @@ def _summarise(runs: dict, base: dict | None) -> dict:
         bw = sum(round(r["success"] * r["trials"] / 100) for r in base.values())
         bt = sum(r["trials"] for r in base.values())
         res["p"] = fisher_exact(wins, trials - wins, bw, bt - bw)
+        bl = sum(r["success"] >= LEARNED_AT for r in base.values())
+        res["p_seeds"] = fisher_exact(res["learned"], len(runs) - res["learned"], bl, len(base) - bl)
     return res
 
 
@@ -200,17 +204,18 @@ def _fmt(x, spec=".1f") -> str:
 
 
 def table_md(rows: list[dict]) -> str:
-    lines = ["| factor switched back | approach | seeds learned | mean success % (per seed) | Fisher p vs full | "
+    lines = ["| factor switched back | approach | seeds learned | mean success % (per seed) | Fisher p vs full: "
+             "trials | seeds | "
              "online actor % | training goals / 1k frames | late actor saturation | late mean Q (returns <= 200) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for c in rows:
         name = "none (full setup=authors)" if c["factor"] == FULL else f"{c['factor']}: {FACTORS[c['factor']][0]}"
         if not c["n"]:
-            lines.append(f"| {name} | {c['approach']} | not run | | | | | | |")
+            lines.append(f"| {name} | {c['approach']} | not run | | | | | | | |")
             continue
         per = " / ".join(f"{s:.0f}" for s in c["per_seed"])
         lines.append(f"| {name} | {c['approach']} | {c['learned']} of {c['n']} | {c['mean']:.1f} ({per}) | "
-                     f"{_fmt(c.get('p'), '.2g')} | {_fmt(c['online'])} | {_fmt(c['goals_per_1k'], '.2f')} | "
+                     f"{_fmt(c.get('p'), '.2g')} | {_fmt(c.get('p_seeds'), '.2g')} | {_fmt(c['online'])} | {_fmt(c['goals_per_1k'], '.2f')} | "
                      f"{_fmt(c['saturation'], '.2f')} | {_fmt(c['q_late'], '.0f')} |")
     return "\n".join(lines) + "\n"
 
@@ -222,7 +227,8 @@ def table(args) -> int:
     md = table_md(rows)
     (out / "table.md").write_text(
         f"# One factor back from setup=authors on S1 (learned: final success >= {LEARNED_AT:.0f} %; p: two-sided "
-        f"Fisher exact test of the pooled trial successes against the full setup's)\n\n" + md)
+        f"Fisher exact tests against the full setup's: of the pooled trial successes, which treats a seed's 100 trials as "
+        f"independent and is far too small, and of the seeds that learned)\n\n" + md)
     with (out / "cells.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["factor", "approach", "seed", "success", "online_success", "goals_per_1k", "saturation", "q_late"])

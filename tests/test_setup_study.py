@@ -51,6 +51,7 @@ def test_table_counts_learned_seeds_and_tests_against_the_full_setup(tmp_path):
     assert f["online"] == pytest.approx(88.667, abs=1e-3)
     assert (c["n"], c["learned"], c["mean"]) == (3, 1, 40.0)
     assert c["p"] == pytest.approx(st.fisher_exact(120, 180, 296, 4))
+    assert c["p_seeds"] == pytest.approx(0.4)  # 1 of 3 learned against 3 of 3: P(1) + P(3) = (4 + 4) / C(6, 3)
     # (10 episodes x 0.5 + 20 x 1.0) goals in 2 000 frames; saturation: the last quarter of the rows
     assert f["goals_per_1k"] == pytest.approx(12.5)
     assert f["saturation"] == pytest.approx(0.4)
