@@ -15,8 +15,11 @@ categorical mean, or the min over the twin critics) at synthetic states of an op
 ``--ranges`` metres, heading error 0, distance d to the goal on a grid from the goal radius to 3 m, and the best
 action on a 21 x 21 grid of the action box. It prints V(d) = max_a Q(s_d, a) and the **front**: the largest d at
 which V(d) is still above half of V at the goal radius (linearly interpolated). Beyond the front the critic is
-nearly flat, so the actor's gradient there carries almost no information about the goal. The last line per run
-is JSON (``front_m``, ``v`` at each distance, the run's final evaluation success).
+nearly flat, so the actor's gradient there carries almost no information about the goal. It also prints the
+**drop** V(0.26) - V(1.5), the value the critic gives to being 1.24 m closer (a correct 5-step critic at 0.025 m per
+step: about 200 (1 - 0.99^50) = 79; one that bootstraps 5-step returns with gamma, the authors' bug: about
+200 (1 - 0.99^10) = 19), and the actor's mean action mu(s) over the probe states (the goal straight ahead). The last
+line per run is JSON (``front_m``, ``drop``, ``mu``, ``v`` at each distance, the run's final evaluation success).
 
 ``--replay`` (a ``last.pt`` that holds its replay, ``checkpoint.save_replay``) also checks the critic on the real
 transitions: Q(s, a) of up to 20 000 stored rows, by distance to the goal, the share of rows above the largest
@@ -34,7 +37,7 @@ from pathlib import Path
 
 import torch
 
-from nav.diagnostics import action_grid, load_agent, mean_by_distance, q_at, q_values
+from nav.diagnostics import action_grid, load_agent, mean_by_distance, observation_td, q_at, q_values
 
 DISTANCES = torch.arange(0.26, 3.001, 0.02)
 SHOWN = (0.26, 0.4, 0.6, 1.0, 1.5, 2.0, 2.5, 3.0)
@@ -47,6 +50,14 @@ def value_by_distance(loss, ranges: float, grid: int = 21) -> torch.Tensor:
     actions = action_grid(grid)
     with torch.no_grad():
         return q_values(loss, obs, actions).max(1).values
+
+
+def mean_action(agent, ranges: float) -> torch.Tensor:
+    """The evaluation policy's action mu(s), averaged over the open-field probe states: [2] (a_v, a_w)."""
+    n = len(DISTANCES)
+    obs = torch.cat([torch.full((n, 24), ranges), DISTANCES[:, None], torch.zeros(n, 1)], -1)
+    with torch.no_grad():
+        return agent.policy_eval(observation_td(obs)).get("action").mean(0)
 
 
 def front(v: torch.Tensor) -> float:
@@ -94,6 +105,8 @@ def study(run: Path, ranges: float, replay: bool = False) -> dict:
     idx = [int(torch.argmin((DISTANCES - d).abs())) for d in SHOWN]
     out = {"run": str(run), "agent": cfg.agent.name, "scenario": cfg.scenario.name, "seed": int(cfg.seed),
            "frames": int(ckpt["frames"]), "eval_success": success, "front_m": round(front(v), 2),
+           "drop": round(float(v[0] - v[int(torch.argmin((DISTANCES - 1.5).abs()))]), 1),
+           "mu": [round(float(x), 2) for x in mean_action(agent, ranges)],
            "v": {f"{float(DISTANCES[i]):.2f}": round(float(v[i]), 1) for i in idx}}
     if replay:
         if ckpt.get("replay") is None:
@@ -110,12 +123,14 @@ def main() -> None:
     ap.add_argument("--out", help="append each run's JSON line to this file")
     a = ap.parse_args()
     torch.set_num_threads(1)
-    print(f"{'run':<34} {'eval %':>6} {'front m':>7}  " + " ".join(f"V({d:.2f})" for d in SHOWN))
+    print(f"{'run':<46} {'eval %':>6} {'front m':>7} {'drop':>6} {'mu(s)':>12}  " + " ".join(f"V({d:.2f})" for d in SHOWN))
     for run in a.runs:
         r = study(Path(run), a.ranges, a.replay)
-        name = f"{r['agent']}/{r['scenario']}/seed{r['seed']}@{r['frames']}"
+        name = f"{str(run).split('runs/')[-1]}@{r['frames']}"  # the run's path below runs/
         ev = "-" if r["eval_success"] is None else f"{r['eval_success']:.0f}"
-        print(f"{name:<34} {ev:>6} {r['front_m']:>7.2f}  " + " ".join(f"{x:>7.1f}" for x in r["v"].values()))
+        mu = f"({r['mu'][0]:.2f}, {r['mu'][1]:.2f})"
+        print(f"{name:<46} {ev:>6} {r['front_m']:>7.2f} {r['drop']:>6.1f} {mu:>12}  "
+              + " ".join(f"{x:>7.1f}" for x in r["v"].values()))
         if "replay" in r:
             rp = r["replay"]
             print(f"  replay ({rp['rows']} rows): Q > {RETURN_MAX:.0f} on {100 * rp['q_above_max_frac']:.1f} %; mean Q by "
