@@ -2,7 +2,7 @@ scenario:
   name: s1
   total_frames: 30000
 replay:
-  prioritized: true
+  prioritized: false
   size: 100000
   alpha: 0.6
   beta: 0.4
@@ -10,8 +10,8 @@ replay:
   eps: 0.0001
   weighted_losses: critic
 agent:
-  name: pdsrl_p
-  algo: pdsrl
+  name: sac
+  algo: sac
   obs_dim: 26
   hidden:
   - 256
@@ -23,27 +23,20 @@ agent:
   final_layer_init: null
   actor_init: authors
   target_actor: true
-  next_action: target
   num_qvalue_nets: 2
   vmap_critics: true
   batched_critics: true
-  variant: quantile
-  num_quantiles: 51
-  head: direct
-  n_cos: 64
-  kappa: 1.0
-  target_min: elementwise
+  loss_function: l2
   target_clip: null
-  tau_b: 0.005
-  bound_xi: 3.0
   log_std_min: -5.0
   log_std_max: 2.0
   alpha_init: 1.0
   fixed_alpha: false
   min_alpha: null
   max_alpha: null
-  target_entropy: -2.0
+  target_entropy: null
   eval_action: median
+  next_action: target
 collector:
   total_frames: ${nav.frames_for_updates:${scenario.total_frames},${optim.utd_ratio}}
   frames_per_batch: 400
@@ -98,6 +91,7 @@ eval:
   background: true
   actor: target
   final_both_actors: true
+  final_best: true
   keep_policies: best
 checkpoint:
   every_frames: 5000

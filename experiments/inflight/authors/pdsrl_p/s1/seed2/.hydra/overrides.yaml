@@ -1,6 +1,0 @@
-- agent=pdsrl_p
-- scenario=s1
-- seed=2
-- collector.learner_threads=1
-- progress=false
-- setup=authors
