@@ -76,6 +76,7 @@ def run(args) -> int:
     n_steps differs per approach), under one deadline for all of them."""
     import time
 
+    from nav.sweep.paper import INTERRUPTED
     from nav.sweep.paper import main as paper_main
 
     deadline = time.time() + 3600 * args.budget_hours if args.budget_hours is not None else None
@@ -103,7 +104,11 @@ def run(args) -> int:
             if args.dry_run:
                 argv.append("--dry-run")
             print(f"[setup_study] factor {factor} ({FACTORS[factor][0]}): {' '.join(approaches)}", flush=True)
-            rc |= paper_main(argv)
+            r = paper_main(argv)
+            if r == INTERRUPTED:  # Ctrl-C or SIGTERM: the runs in flight checkpointed; start no other factor
+                print("[setup_study] interrupted: run it again to continue", flush=True)
+                return r
+            rc |= r
     return rc
 
 

@@ -75,3 +75,14 @@ def test_d5_skips_exactly_the_algorithms_that_bootstrap_with_gamma_n_already():
     by_algo = yaml.safe_load((Path(__file__).parents[1] / "configs/setup/authors.yaml").read_text())["setup"]["bootstrap_by_algo"]
     assert st.NO_OP["d5"] == {a for a, b in by_algo.items() if b == "gamma_n"}
     assert st.overrides("d5", "ddpg") == ["setup=authors", "agent.bootstrap=gamma_n"]
+
+
+def test_an_interrupted_factor_stops_the_study(monkeypatch, capsys):
+    """SIGTERM / Ctrl-C reaches nav.paper, whose runs checkpoint; the study must not go on to the next factor."""
+    import nav.sweep.paper as paper
+
+    calls = []
+    monkeypatch.setattr(paper, "main", lambda argv: calls.append(argv) or paper.INTERRUPTED)
+    assert st.main(["run", "--factors", "c", "a", "--approaches", "ddpg"]) == paper.INTERRUPTED
+    assert len(calls) == 1 and "runs/setup_study/c" in calls[0]
+    assert "interrupted" in capsys.readouterr().out

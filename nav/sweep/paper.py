@@ -568,6 +568,8 @@ def main(argv=None) -> int:
           + ("no report (nothing exported yet)" if rep is None else f"report rc={rep}"))
     for cmd in failed:
         print(f"  failed: {cmd}")
+    if finished.get("stopped_by_signal"):  # so that a caller (experiments.setup_study) stops too
+        return INTERRUPTED
     return 0 if not (finished["crashed"] or failed or rep) else 1
 
 
