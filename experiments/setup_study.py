@@ -21,8 +21,9 @@ The full setup is ``setup=authors`` (configs/setup/authors.yaml; its S1 runs are
 
 i (the target actor against the online one) is the second final evaluation every ``setup=authors`` run makes.
 
-Each factor's runs go to ``runs/setup_study/<factor>/`` and are exported to ``results/setup_study/<factor>/`` by
-``nav.paper`` itself (resume, budget, grace, stash, export: its own machinery). ``table`` reads the exported
+Each factor's runs go to ``runs/setup_study/<factor>/`` and are exported to
+``experiments/results/setup_study/runs/<factor>/`` by ``nav.paper`` itself (resume, budget, grace, stash, export:
+its own machinery; not below ``results/``, which ``nav.report`` reads as the setups' own runs). ``table`` reads the exported
 summaries and writes ``experiments/results/setup_study/{table.md,cells.csv,fig_factors.png}``:
 factor x approach -> seeds that learn (final success >= ``LEARNED_AT``) out of those run, mean final success, and a
 two-sided Fisher exact p against the full setup's, twice: of the pooled trial successes (100 per seed; the trials of
@@ -63,6 +64,7 @@ NO_OP: dict[str, frozenset[str]] = {"d5": frozenset({"sac", "pddrl"})}
 DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "e")  # expected to matter most first
 PAPER_N_STEPS = {"ddpg": 1, "sac": 1, "pddrl": 5, "pdsrl": 5}
 FULL = "full"  # the row of the full setup=authors runs
+STUDY_RESULTS = "experiments/results/setup_study/runs"  # the exported cells, one folder per factor
 
 
 def overrides(factor: str, approach: str) -> list[str]:
@@ -282,7 +284,8 @@ def main(argv=None) -> int:
     r.add_argument("--approaches", nargs="+", default=list(APPROACHES))
     r.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     r.add_argument("--out", default="runs/setup_study")
-    r.add_argument("--results", default="results/setup_study")
+    # not below results/: these runs change setup=authors' keys, and nav.report reads results/ as the setups' runs
+    r.add_argument("--results", default=STUDY_RESULTS)
     r.add_argument("--jobs", type=int, default=2)
     r.add_argument("--threads", default="1")
     r.add_argument("--budget-hours", type=float, default=None)
@@ -291,7 +294,7 @@ def main(argv=None) -> int:
     r.add_argument("--dry-run", action="store_true")
     t = sub.add_parser("table", help="the factor table from the exported runs")
     t.add_argument("--full", default="results/authors", help="the full setup=authors results")
-    t.add_argument("--results", default="results/setup_study")
+    t.add_argument("--results", default=STUDY_RESULTS)
     t.add_argument("--out", default="experiments/results/setup_study")
     args = ap.parse_args(argv)
     if args.cmd == "run":

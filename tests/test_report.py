@@ -471,3 +471,24 @@ def test_docs_results_md_is_what_nav_report_writes_from_the_committed_report():
     root = pathlib.Path(__file__).resolve().parent.parent
     doc = root / "docs" / "results.md"
     assert doc.read_text() == results_doc(root / "results" / "report", doc, "results/")
+
+
+def test_two_runs_claiming_one_cell_are_named(tmp_path, capsys):
+    """A study that exports setup=authors runs with changed keys into the tree the report reads would silently
+    replace the setup's own runs (the newer wins): the report names both runs."""
+    from nav.reporting.tables import find_evaluations
+
+    ev = {"success": 100.0, "scenario": "s1", "train_scenario": "s1", "approach": "ddpg", "seed": 0, "trials": 100,
+          "setup": "authors"}
+    for tree in ("authors", "study"):
+        d = tmp_path / tree / "train" / "ddpg" / "s1" / "seed0" / "eval_final"
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps(ev))
+    assert len(find_evaluations([tmp_path])) == 1
+    err = capsys.readouterr().err
+    assert "two runs give the same cell" in err and "authors/train" in err and "study/train" in err
+    again = tmp_path / "authors" / "train" / "ddpg" / "s1" / "seed0" / "eval_final_best"  # the same run: silent
+    again.mkdir()
+    (again / "summary.json").write_text(json.dumps(ev))
+    find_evaluations([tmp_path / "authors"])
+    assert "two runs" not in capsys.readouterr().err
