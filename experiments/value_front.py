@@ -43,21 +43,22 @@ DISTANCES = torch.arange(0.26, 3.001, 0.02)
 SHOWN = (0.26, 0.4, 0.6, 1.0, 1.5, 2.0, 2.5, 3.0)
 
 
+def probe_states(ranges: float) -> torch.Tensor:
+    """The open-field states: every beam at ``ranges`` m, the goal straight ahead at each of DISTANCES: [n, 26]."""
+    n = len(DISTANCES)
+    return torch.cat([torch.full((n, 24), ranges), DISTANCES[:, None], torch.zeros(n, 1)], -1)
+
+
 def value_by_distance(loss, ranges: float, grid: int = 21) -> torch.Tensor:
     """V(d) = max over a grid of actions of Q at the open-field state at distance d (heading 0): [len(DISTANCES)]."""
-    n = len(DISTANCES)
-    obs = torch.cat([torch.full((n, 24), ranges), DISTANCES[:, None], torch.zeros(n, 1)], -1)
-    actions = action_grid(grid)
     with torch.no_grad():
-        return q_values(loss, obs, actions).max(1).values
+        return q_values(loss, probe_states(ranges), action_grid(grid)).max(1).values
 
 
 def mean_action(agent, ranges: float) -> torch.Tensor:
     """The evaluation policy's action mu(s), averaged over the open-field probe states: [2] (a_v, a_w)."""
-    n = len(DISTANCES)
-    obs = torch.cat([torch.full((n, 24), ranges), DISTANCES[:, None], torch.zeros(n, 1)], -1)
     with torch.no_grad():
-        return agent.policy_eval(observation_td(obs)).get("action").mean(0)
+        return agent.policy_eval(observation_td(probe_states(ranges))).get("action").mean(0)
 
 
 def front(v: torch.Tensor) -> float:
