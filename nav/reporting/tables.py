@@ -162,10 +162,10 @@ def find_evaluations(dirs) -> list[dict]:
             key = (s["approach"], s["scenario"], s["train_scenario"], s["seed"], s["trials"], s["action"], s["setup"],
                    s["view"])
             mtime = p.stat().st_mtime
-            if key in found and _run_dir(found[key][1]["_dir"]) != _run_dir(s["_dir"]):
-                print(f"[nav.report] two runs give the same cell {key[:4]} (setup {s['setup']}): "
-                      f"{_run_dir(found[key][1]['_dir'])} and {_run_dir(s['_dir'])}; the newer counts. A study that "
-                      f"changes a setup's keys belongs outside the tree the report reads", file=sys.stderr)
+            if key in found and (old := _run_dir(found[key][1]["_dir"])) != (new := _run_dir(s["_dir"])):
+                print(f"[nav.report] two runs give the same cell {key[:4]} (setup {s['setup']}): {old} and {new}; "
+                      f"the newer counts. A study that changes a setup's keys belongs outside the tree the report reads",
+                      file=sys.stderr)
             if key not in found or mtime >= found[key][0]:
                 found[key] = (mtime, s)
     return [v[1] for v in found.values()]
