@@ -57,6 +57,7 @@ from nav.agents import ALGOS, make_agent, update
 from nav.losses.d4pg import categorical_support
 from nav.replay import NStepWriter, anneal_beta, make_replay_buffer
 from nav.resources import config_dir
+from nav.train import quiet_library_logs
 
 #: the first reset seed of the evaluation episodes: the same start states for every run (training seeds are small)
 EVAL_SEED = 1_000_000
@@ -295,6 +296,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     p.add_argument("overrides", nargs="*", help="dotted config overrides, e.g. agent.tau=0.005 optim.lr=1e-3")
     args = p.parse_args(argv)
+    quiet_library_logs()  # torchrl's INFO lines would land on stdout, above the JSON line
 
     name = args.agent
     prioritized = args.prioritized or name.endswith("_p")

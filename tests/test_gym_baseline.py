@@ -11,6 +11,7 @@ Small nets and 1 000 updates: seconds per learner on one thread. Not a timing te
 from __future__ import annotations
 
 import json
+import logging
 
 import gymnasium as gym
 import numpy as np
@@ -93,6 +94,7 @@ def test_cli_prints_the_json_line_last(capsys):
     args = ["--task", "Pendulum-v1", "--agent", "pddrl", "--frames", "300", "--eval-episodes", "1", "--eval-every",
             "150", "agent.hidden=[16]", "optim.batch_size=32", "optim.compile=false", "collector.init_random_frames=100"]
     result = gym_baseline.main(args)
+    assert logging.getLogger("torchrl").getEffectiveLevel() >= logging.WARNING  # no INFO line on stdout
     out = capsys.readouterr().out.strip().splitlines()
     line = json.loads(out[-1])
     assert line == json.loads(json.dumps(result))
