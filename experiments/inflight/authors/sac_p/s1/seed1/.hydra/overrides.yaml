@@ -1,6 +1,0 @@
-- agent=sac_p
-- scenario=s1
-- seed=1
-- collector.learner_threads=1
-- progress=false
-- setup=authors
