@@ -82,7 +82,7 @@ env:
   after_goal: start
 seed: 2
 device: auto
-resume: null
+resume: runs/setup_study/c/train/sac/s1/seed2
 eval:
   every_frames: 5000
   trials_per_target: 5

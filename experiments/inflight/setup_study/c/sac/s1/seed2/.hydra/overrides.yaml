@@ -1,9 +1,0 @@
-- agent=sac
-- scenario=s1
-- seed=2
-- collector.learner_threads=1
-- progress=false
-- setup=authors
-- env.action_map=affine
-- env.v_range=[-0.12,0.15]
-- env.w_max=1.0
