@@ -187,7 +187,7 @@ def _summarise(runs: dict, base: dict | None) -> dict:
     wins = sum(round(r["success"] * r["trials"] / 100) for r in runs.values())
     trials = sum(r["trials"] for r in runs.values())
     res = {"n": len(runs), "learned": sum(s >= LEARNED_AT for s in succ), "mean": sum(succ) / len(succ),
-           "per_seed": succ, "wins": wins, "trials": trials,
+           "per_seed": succ, "seeds": list(runs), "wins": wins, "trials": trials,
            "goals_per_1k": _mean(r["goals_per_1k"] for r in runs.values()),
            "saturation": _mean(r["saturation"] for r in runs.values()),
            "q_late": _mean(r.get("q_late") for r in runs.values()),
@@ -198,6 +198,7 @@ def _summarise(runs: dict, base: dict | None) -> dict:
         res["p"] = fisher_exact(wins, trials - wins, bw, bt - bw)
         bl = sum(r["success"] >= LEARNED_AT for r in base.values())
         res["p_seeds"] = fisher_exact(res["learned"], len(runs) - res["learned"], bl, len(base) - bl)
+        res["base_same_seeds"] = [base[k]["success"] if k in base else None for k in runs]
     return res
 
 
@@ -211,17 +212,21 @@ def _fmt(x, spec=".1f") -> str:
 
 
 def table_md(rows: list[dict]) -> str:
-    lines = ["| factor switched back | approach | seeds learned | mean success % (per seed) | Fisher p vs full: "
-             "trials | seeds | "
+    lines = ["| factor switched back | approach | seeds learned | mean success % (per seed) | seeds run | "
+             "full setup, same seeds | Fisher p vs full: trials | seeds | "
              "online actor % | training goals / 1k frames | late actor saturation | late mean Q (returns <= 200) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in rows:
         name = "none (full setup=authors)" if c["factor"] == FULL else f"{c['factor']}: {FACTORS[c['factor']][0]}"
         if not c["n"]:
-            lines.append(f"| {name} | {c['approach']} | not run | | | | | | | |")
+            noop = c["approach"].removesuffix("_p") in NO_OP.get(c["factor"], ())
+            what = "the full setup's runs (the factor changes nothing here)" if noop else "not run"
+            lines.append(f"| {name} | {c['approach']} | {what} | | | | | | | | | |")
             continue
         per = " / ".join(f"{s:.0f}" for s in c["per_seed"])
+        same = " / ".join("–" if s is None else f"{s:.0f}" for s in c.get("base_same_seeds", []))
         lines.append(f"| {name} | {c['approach']} | {c['learned']} of {c['n']} | {c['mean']:.1f} ({per}) | "
+                     f"{', '.join(map(str, c['seeds']))} | {same or '—'} | "
                      f"{_fmt(c.get('p'), '.2g')} | {_fmt(c.get('p_seeds'), '.2g')} | {_fmt(c['online'])} | {_fmt(c['goals_per_1k'], '.2f')} | "
                      f"{_fmt(c['saturation'], '.2f')} | {_fmt(c['q_late'], '.0f')} |")
     return "\n".join(lines) + "\n"

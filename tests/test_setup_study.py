@@ -57,9 +57,14 @@ def test_table_counts_learned_seeds_and_tests_against_the_full_setup(tmp_path):
     assert f["saturation"] == pytest.approx(0.4)
     assert f["q_late"] == pytest.approx(330.0)  # the critic's estimate over the last quarter of the rows
     assert rows[("a", "ddpg")]["n"] == 0
+    fake_run(study / "e", "ddpg", 1, 0.0)  # a cell of one seed sits beside the full setup's same seed
+    rows = {(c["factor"], c["approach"]): c for c in st.cells(full, study, approaches=("ddpg", "sac"))}
     md = st.table_md(list(rows.values()))
-    assert "| c: affine action map (paper ranges) | ddpg | 1 of 3 | 40.0 (0 / 100 / 20) |" in md
+    assert "| c: affine action map (paper ranges) | ddpg | 1 of 3 | 40.0 (0 / 100 / 20) | 0, 1, 2 | 100 / 100 / 96 |" in md
+    assert "| e: final-layer init 3e-3, default actor init | ddpg | 0 of 1 | 0.0 (0) | 1 | 100 |" in md
     assert "| a: radii 0.25 / 0.12, body collisions | ddpg | not run |" in md
+    # d5 runs no SAC (its bootstrap is gamma^k already): the row says so instead of "not run"
+    assert "| d5: 5-step returns kept, bootstrapped with gamma^5 (the gamma bug fixed) | sac | the full setup's runs" in md
 
 
 def test_table_cli_writes_its_files(tmp_path):
