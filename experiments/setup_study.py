@@ -67,6 +67,11 @@ FULL = "full"  # the row of the full setup=authors runs
 STUDY_RESULTS = "experiments/results/setup_study/runs"  # the exported cells, one folder per factor
 
 
+def is_no_op(factor: str, approach: str) -> bool:
+    """Whether switching ``factor`` back leaves ``approach`` as in the full setup (``NO_OP``): nothing to run."""
+    return approach.removesuffix("_p") in NO_OP.get(factor, ())
+
+
 def overrides(factor: str, approach: str) -> list[str]:
     """The Hydra overrides of one cell: ``setup=authors`` and the factor's paper values."""
     algo = approach.removesuffix("_p")
@@ -86,7 +91,7 @@ def run(args) -> int:
     for factor in args.factors:
         groups: dict[tuple[str, ...], list[str]] = {}
         for approach in args.approaches:
-            if approach.removesuffix("_p") in NO_OP.get(factor, ()):
+            if is_no_op(factor, approach):
                 print(f"[setup_study] factor {factor} leaves {approach} as in the full setup: skipped", flush=True)
                 continue
             groups.setdefault(tuple(overrides(factor, approach)), []).append(approach)
@@ -219,7 +224,7 @@ def table_md(rows: list[dict]) -> str:
     for c in rows:
         name = "none (full setup=authors)" if c["factor"] == FULL else f"{c['factor']}: {FACTORS[c['factor']][0]}"
         if not c["n"]:
-            noop = c["approach"].removesuffix("_p") in NO_OP.get(c["factor"], ())
+            noop = is_no_op(c["factor"], c["approach"])
             what = "the full setup's runs (the factor changes nothing here)" if noop else "not run"
             lines.append(f"| {name} | {c['approach']} | {what} | | | | | | | | | |")
             continue
