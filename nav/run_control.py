@@ -3,9 +3,13 @@ second trainer out of a run directory."""
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import fcntl
+import logging
 import os
 import signal
+import sys
 import threading
 from pathlib import Path
 
@@ -58,6 +62,23 @@ class StopSignal:
     @property
     def name(self) -> str:
         return signal.Signals(self.received).name if self.received is not None else ""
+
+    @classmethod
+    def exit_stopped(cls, code: int):
+        """The CLI's exit after a stopped run (``checkpoints/last.pt`` written, workers stopped): exit now with
+        ``code`` (128 + signal). The interpreter's own exit first spent ~2 s tearing torch down with the default
+        handlers back, so a second Ctrl-C then killed it with -2 instead of 130. The atexit handlers
+        (multiprocessing's: the forkserver, the resource tracker) and logging's shutdown still run, and a signal
+        during them exits at once with 128 + signal."""
+        if threading.current_thread() is threading.main_thread():
+            for s in cls.SIGNALS:
+                signal.signal(s, lambda signum, frame: os._exit(128 + signum))
+        atexit._run_exitfuncs()
+        logging.shutdown()
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(code)
 
 
 class RunLock:

@@ -425,7 +425,7 @@ def main(cfg: DictConfig) -> float:
             summary = train(cfg, run_dir)
         except RunInterrupted as e:
             print(f"nav.train: {e}", file=sys.stderr)
-            sys.exit(e.exit_code)
+            StopSignal.exit_stopped(e.exit_code)
         except NonFiniteError as e:
             print(f"nav.train: error: {e}", file=sys.stderr)
             sys.exit(1)

@@ -3,7 +3,7 @@
 Each scenario runs this file as a child process (``python tests/test_collector_faults.py <mode>``, markers in
 ``$NAV_FAULT_DIR``) with a timeout, so a hang fails the test instead of hanging pytest; the child is killed with its whole process group
 (its workers too) whatever happens. The faulty env factories below are module-level functions of the child's
-``__main__``, which cloudpickle ships to the spawned workers by value. Bounds are hang bounds, not speed
+``__main__``, which cloudpickle ships to the workers by value. Bounds are hang bounds, not speed
 targets: before nav.collectors.guard a start-up failure hung the exit forever, a worker killed between batches
 took 60 s to notice (the weight-sync acknowledgement wait) and a busy worker outlived its SIGTERMed parent.
 """
@@ -33,7 +33,7 @@ BOUND_S = 10.0  # a failure must surface within this (it took 60 s, or forever, 
 STARTUP_BOUND_S = 15.0
 
 
-# ------------------------------------------------------------------ worker side (runs in the spawned workers)
+# ------------------------------------------------------------------ worker side (runs in the workers)
 def _mark(name: str) -> None:
     Path(os.environ["NAV_FAULT_DIR"], name).write_text(repr(time.time()))
 
@@ -93,7 +93,7 @@ def hang_after_steps(scenario, num_envs, seed, knobs):
 # ------------------------------------------------------------------ child process (the "training job")
 class Const(torch.nn.Module):
     """A policy whose action is its parameter: shows that update_policy_weights really reached the workers.
-    (Module level: torchrl pickles the policy for the spawned workers with the standard pickler.)"""
+    (Module level: torchrl pickles the policy for the workers with the standard pickler.)"""
 
     def __init__(self):
         super().__init__()
@@ -262,6 +262,16 @@ def test_worker_killed_between_batches_raises_within_seconds(runtime):
     assert _phase(results, "kill", "weights_reached_workers")["weights_reached_workers"]  # the update still works
 
 
+def _workers(proc):
+    """The collector's worker processes: the forkserver's children (or the process's own, under spawn)."""
+    out = []
+    for c in proc.children():
+        cmd = " ".join(c.cmdline())
+        if "resource_tracker" not in cmd:
+            out += c.children() if "forkserver" in cmd else [c]
+    return out
+
+
 def test_workers_die_with_a_sigtermed_parent(tmp_path):
     """SIGTERM (Slurm) kills the parent at once; its workers, one stuck in a step, must follow within seconds.
     Before: the stuck worker outlived its parent for as long as it stayed stuck."""
@@ -270,8 +280,7 @@ def test_workers_die_with_a_sigtermed_parent(tmp_path):
     child, workers = Child("sigterm", tmp_path), []
     try:
         child.marker("stuck", timeout=60)
-        workers = [w for w in psutil.Process(child.proc.pid).children() if "resource_tracker" not in
-                   " ".join(w.cmdline())]
+        workers = _workers(psutil.Process(child.proc.pid))
         assert len(workers) == 2, workers
         os.kill(child.proc.pid, signal.SIGTERM)
         child.proc.wait(timeout=10)

@@ -150,6 +150,7 @@ def test_resume_with_other_network_or_smaller_replay_is_refused():
     ("optim.batch_size=3.7", ("optim.batch_size", "3.7", "integer")),
     ("optim.batch_size=abc", ("optim.batch_size", "abc")),
     ("collector.learner_threads=0", ("collector.learner_threads", "0")),
+    ("collector.start_method=fork", ("collector.start_method", "fork", "forkserver, spawn")),
 ])
 def test_bad_settings_are_named_up_front(override, names):
     with pytest.raises(ValueError) as e:

@@ -1,6 +1,6 @@
 """The README's sweep mode: ``python -m nav.train -m hydra/launcher=joblib_local collector.learner_threads=1 ...``
 runs the sweep's jobs side by side, each a complete run (``experiments/bench_sweep_mode.py``
-measures it). Before ``nav.collectors._standard_start_method`` every such job died with "A non-serializable object
+measures it). Before ``nav.collectors._set_start_method`` every such job died with "A non-serializable object
 was passed to the collector workers" (torchrl took joblib's "loky" start method for its collector workers)."""
 
 from __future__ import annotations

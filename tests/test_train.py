@@ -1,6 +1,6 @@
 """End-to-end training: every learned agent on s1 with a tiny budget, resume, determinism, bad overrides.
 
-These start real collector worker processes (spawn), so each run costs a few seconds of start-up.
+These start real collector worker processes (forked from a forkserver), so each run costs a second or two of start-up.
 """
 
 import csv
@@ -161,10 +161,11 @@ def _check_eval_policies(run, final):
 
 
 def test_same_seed_same_metrics_with_one_worker(tmp_path):
+    """The same seed twice gives the same run, whether its worker forks from the forkserver or is spawned."""
     over = ["agent=pdsrl", "collector.num_workers=1", "eval.every_frames=0", "seed=3"]
     runs = []
-    for i in range(2):
-        train(make_cfg(*over), tmp_path / str(i))
+    for i, method in enumerate(["forkserver", "spawn"]):
+        train(make_cfg(*over, f"collector.start_method={method}"), tmp_path / str(i))
         runs.append(read_metrics(tmp_path / str(i)))
     keys = ["frames", "updates", "episodes", "episode_reward_ma", "loss_actor", "loss_value", "alpha"]
     assert [[r[k] for k in keys] for r in runs[0]] == [[r[k] for k in keys] for r in runs[1]]

@@ -7,7 +7,7 @@ from the initial max priority. The second test removes the update (``update_tens
 which is what deleting ``rb.update_tensordict_priority(sample)`` from nav/train.py does) and shows the same
 check then fails, so the first test would catch that bug.
 
-Like tests/test_train.py these start real collector worker processes (spawn): a few seconds each.
+Like tests/test_train.py these start real collector worker processes (forkserver): a second or two each.
 """
 
 from pathlib import Path

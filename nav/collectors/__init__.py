@@ -48,7 +48,8 @@ __all__ = [
 def make_train_env(scenario: str, num_envs: int, seed: int, knobs: dict):
     """One worker's env: batched NavEnv + InitTracker (``is_init`` resets OU noise) + RewardSum.
 
-    Runs inside the worker process (spawn), which is why it also seeds that process's torch RNG.
+    Runs inside the worker process (forked from the forkserver, or spawned), which is why it also seeds that
+    process's torch RNG.
     """
     from nav.envs import make_env
 
@@ -68,16 +69,32 @@ def _worker_env(env_factory, index: int, *args):
                           worker=index) from e
 
 
-def _standard_start_method() -> None:
-    """Make torchrl start its workers with a standard multiprocessing context.
+#: What the forkserver imports once: every worker then forks with torch, torchrl and mujoco loaded, where a spawned
+#: worker imports them again (about 5 CPU-seconds each). A 300-frame training with 2 workers measured 21 s with
+#: spawn and 3.7 s with a warm forkserver on 2 busy cores (14 s for the first, which starts the server).
+FORKSERVER_PRELOAD = ("torch", "torchrl", "nav.envs", "nav.collectors")
+START_METHODS = ("forkserver", "spawn")
 
-    torchrl takes the process's global start method when one is set (``torchrl._utils._get_default_mp_start_method``).
-    Inside a worker of Hydra's joblib launcher (``hydra/launcher=joblib_local``) that method is joblib's "loky",
-    whose queues and locks cannot be handed to spawned collector workers: every run of such a sweep died with
-    "A non-serializable object was passed to the collector workers". Any other method is left alone.
+
+def _set_start_method(method: str = "forkserver") -> None:
+    """Make torchrl start the collector's workers with ``method`` (``collector.start_method``).
+
+    torchrl has no per-collector setting: it takes the process's global start method
+    (``torchrl._utils._get_default_mp_start_method``), and its import sets that to ``spawn``. So the global one is
+    set here, before the workers start. ``forkserver`` preloads :data:`FORKSERVER_PRELOAD`; the workers seed
+    themselves (:func:`make_train_env`), so a run is the same under either method. It also replaces joblib's "loky"
+    inside a worker of Hydra's joblib launcher (``hydra/launcher=joblib_local``), whose queues and locks cannot be
+    handed to the collector's workers: every run of such a sweep died with "A non-serializable object was passed to
+    the collector workers". Where a platform has no forkserver, ``spawn``.
     """
-    if multiprocessing.get_start_method(allow_none=True) not in (None, "spawn", "fork", "forkserver"):
-        multiprocessing.set_start_method("spawn", force=True)
+    if method not in START_METHODS:
+        raise ValueError(f"collector.start_method={method!r} must be one of {', '.join(START_METHODS)}")
+    if method not in multiprocessing.get_all_start_methods():
+        method = "spawn"
+    if method == "forkserver":
+        multiprocessing.set_forkserver_preload(list(FORKSERVER_PRELOAD))
+    if multiprocessing.get_start_method(allow_none=True) != method:
+        multiprocessing.set_start_method(method, force=True)
 
 
 def make_collector(cfg: DictConfig, policy, total_frames: int, seed: int, env_factory=None,
@@ -101,7 +118,7 @@ def make_collector(cfg: DictConfig, policy, total_frames: int, seed: int, env_fa
         raise ValueError(
             f"collector.frames_per_batch={fpb} must be a multiple of num_workers*envs_per_worker={robots}"
         )
-    _standard_start_method()
+    _set_start_method(str(c.get("start_method", "forkserver")))
     knobs = env_knobs(cfg) if knobs is None else knobs
     scenario = str(cfg.scenario.name)
     env_factory = make_train_env if env_factory is None else env_factory

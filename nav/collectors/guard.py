@@ -272,10 +272,22 @@ def _die() -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
-def _watch_loop(ppid: int, poll_s: float) -> None:
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except OSError:  # alive, another user's
+        return False
+    return False
+
+
+def _watch_loop(ppid: int, parent_pid: int, poll_s: float) -> None:
     while True:
         time.sleep(poll_s)
-        if os.getppid() != ppid:  # re-parented: the parent is gone
+        # re-parented (the parent is gone), or the process that made the collector is gone (a forkserver's
+        # worker has the forkserver for its parent, which outlives the trainer until it reads EOF)
+        if os.getppid() != ppid or (parent_pid != ppid and _gone(parent_pid)):
             _die()
 
 
@@ -285,9 +297,10 @@ def watch_parent(parent_pid: int, pdeathsig: bool = True, poll_s: float = 0.5) -
     A worker only notices its parent's death at its next control-pipe poll, so a worker busy building or
     stepping its env outlived a SIGTERMed (Slurm) or crashed parent by as long as that took. Two layers:
     ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` (Linux; the kernel kills the worker with the parent, even one stuck in
-    C code) and a daemon thread polling ``getppid()`` every ``poll_s`` (other platforms; and it covers a
-    parent that died before the prctl). PDEATHSIG fires when the *thread* that started the worker ends, so the
-    parent passes ``pdeathsig=False`` unless it starts workers from its main thread.
+    C code) and a daemon thread polling ``getppid()`` and ``parent_pid`` every ``poll_s`` (other platforms; and it
+    covers a parent that died before the prctl). PDEATHSIG fires when the *thread* that started the worker ends, so
+    the parent passes ``pdeathsig=False`` unless it starts workers from its main thread. Under ``forkserver`` the
+    worker's parent is the server, which exits when the process that made the collector does.
     """
     # Ctrl-C in a terminal reaches the whole process group, and a scheduler's SIGTERM (scancel, systemd) every
     # process of the job: the parent stops the run (checkpoint, then shutdown), so a worker must not die of them
@@ -298,11 +311,6 @@ def watch_parent(parent_pid: int, pdeathsig: bool = True, poll_s: float = 0.5) -
         with contextlib.suppress(Exception):
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
     ppid = os.getppid()
-    if ppid != parent_pid:  # not our parent any more (or a launcher in between): die if it is gone
-        try:
-            os.kill(parent_pid, 0)
-        except ProcessLookupError:
-            _die()
-        except OSError:
-            pass
-    threading.Thread(target=_watch_loop, args=(ppid, poll_s), name="nav-parent-watch", daemon=True).start()
+    if ppid != parent_pid and _gone(parent_pid):  # not our parent (a forkserver, a launcher in between): is it gone?
+        _die()
+    threading.Thread(target=_watch_loop, args=(ppid, parent_pid, poll_s), name="nav-parent-watch", daemon=True).start()
