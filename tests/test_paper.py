@@ -109,7 +109,7 @@ def test_sweep_stops_at_budget_resumes_on_another_machine_and_skips_done(tmp_pat
 
 
 def test_crashed_run_is_recorded_not_retried(tmp_path):
-    rc = paper.main(_args(tmp_path, "--train-arg=optim.batch_size=abc"))
+    rc = paper.main(_args(tmp_path, "--train-arg=optim.batch_size=abc", "--no-eval"))  # the evaluations: tested above
     run = tmp_path / "sweep" / "train" / "ddpg" / "s1" / "seed0"
     assert rc == 1 and paper.run_state(run) == "crashed"
     assert "optim.batch_size" in json.loads((run / "crashed.json").read_text())["log_tail"]
