@@ -90,7 +90,7 @@ def test_sweep_stops_at_budget_resumes_on_another_machine_and_skips_done(tmp_pat
                             "--stash", str(stash))) == 0
     assert paper.run_state(run) == "done"
     assert "resume=" in (run / "train.log").read_text()
-    assert not packed.exists()
+    assert not packed.exists() and not (stash / "ddpg").exists()  # nor the folders that held it
     res = tmp_path / "results"
     summary = json.loads((res / "train" / "ddpg" / "s1" / "seed0" / "summary.json").read_text())
     assert summary["frames"] == stopped_at + 400

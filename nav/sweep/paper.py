@@ -462,6 +462,10 @@ def update_stash(cells, out: Path, stash: Path, min_fraction: float = 0.0) -> tu
         state = run_state(run)
         if state == "done" and dst.exists():
             shutil.rmtree(dst)
+            for parent in dst.parents:  # and the <approach>/<scenario> folders it leaves empty
+                if parent == stash or not parent.is_relative_to(stash) or any(parent.iterdir()):
+                    break
+                parent.rmdir()
         elif state == "resume" and run_progress(run) >= min_fraction:
             size += stash_run(run, dst)
             packed += 1
