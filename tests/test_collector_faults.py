@@ -295,5 +295,26 @@ def test_workers_die_with_a_sigtermed_parent(tmp_path):
                 w.kill()
 
 
+def test_a_worker_dies_with_the_process_that_made_it_not_only_with_its_parent():
+    """Under the forkserver a worker's parent is the server, not the trainer: watch_parent also polls the trainer's
+    pid. Here the "trainer" is a sleeper that is not the worker's parent; when it dies, the worker follows."""
+    trainer = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    code = ("import sys, time; from nav.collectors.guard import watch_parent; "
+            f"watch_parent({trainer.pid}, pdeathsig=False, poll_s=0.05); print('ready', flush=True); time.sleep(60)")
+    worker = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        assert worker.stdout.readline().strip() == "ready"
+        time.sleep(0.3)
+        assert worker.poll() is None  # the trainer is alive: the worker stays
+        trainer.kill()
+        trainer.wait()
+        worker.wait(timeout=5)
+        assert worker.returncode == -signal.SIGKILL
+    finally:
+        for proc in (trainer, worker):
+            if proc.poll() is None:
+                proc.kill()
+
+
 if __name__ == "__main__":
     _child(sys.argv[1])
