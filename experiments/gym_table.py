@@ -6,8 +6,9 @@
 Input: the JSON lines that ``gym_baseline`` prints last (any number of files; a later line for the same task,
 learner, replay and seed replaces an earlier one, so a rerun is simply appended). Per row: each seed's
 ``final_return``, the mean and the sample standard deviation over seeds, the rl-baselines3-zoo reference of the
-learner's family (``reference`` in the line) and whether the mean reaches ``--goal`` (Pendulum-v1: -250, the
-band the learners are held to in docs/gym_baseline.md).
+learner's family (``reference`` in the line) and whether the mean reaches the task's goal: ``--goal`` when given,
+else the reference's ``solved`` return (InvertedPendulum-v5: 950, Gymnasium's reward threshold), else
+:data:`GOALS` (Pendulum-v1: -250, the band the learners are held to in docs/gym_baseline.md).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import sys
 from pathlib import Path
 
 ORDER = ("sac", "pdsrl", "ddpg", "pddrl")
+#: the mean return a learner is held to, for tasks whose reference has no ``solved`` return
+GOALS = {"Pendulum-v1": -250.0}
 
 
 def read_runs(paths) -> dict[tuple, dict]:
@@ -65,16 +68,25 @@ def _ref(ref) -> str:
     return ", ".join(f"{k} {v:g}" for k, v in ref.items())
 
 
-def table_md(table: list[dict], goal: float) -> str:
+def goal_of(row: dict, goal: float | None = None) -> float | None:
+    """``goal`` if given, else the reference's ``solved`` return, else the task's entry in :data:`GOALS`."""
+    if goal is not None:
+        return goal
+    ref = row.get("reference") or {}
+    return float(ref["solved"]) if "solved" in ref else GOALS.get(row["task"])
+
+
+def table_md(table: list[dict], goal: float | None = None) -> str:
     lines = ["| task | learner | frames | final return per seed | mean | std over seeds | updates/s | "
-             f"reference (same family) | mean >= {goal:g} |",
+             "reference (same family) | mean reaches the goal |",
              "|---|---|---:|---|---:|---:|---:|---|---|"]
     for r in table:
+        g = goal_of(r, goal)
         per = " / ".join(f"{x:.0f}" for x in r["finals"])
         cells = [r["task"], r["agent"], "/".join(str(f) for f in r["frames"]),
                  f"{per} (seeds {', '.join(map(str, r['seeds']))})", f"{r['mean']:.1f}",
                  "—" if r["std"] != r["std"] else f"{r['std']:.1f}", f"{r['updates_per_s']:.1f}", _ref(r["reference"]),
-                 "yes" if r["mean"] >= goal else "no"]
+                 "—" if g is None else f"{'yes' if r['mean'] >= g else 'no'} (>= {g:g})"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -82,7 +94,9 @@ def table_md(table: list[dict], goal: float) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.gym_table", description=__doc__.split("\n")[0])
     ap.add_argument("jsonl", nargs="+", help="files of gym_baseline result lines")
-    ap.add_argument("--goal", type=float, default=-250.0, help="the mean return a learner is held to")
+    ap.add_argument("--goal", type=float, default=None,
+                    help="the mean return a learner is held to (default: the reference's solved return, else "
+                         "GOALS: Pendulum-v1 -250)")
     ap.add_argument("--out", default=None, help="also write the table here")
     args = ap.parse_args(argv)
     missing = [p for p in args.jsonl if not Path(p).is_file()]
