@@ -9,7 +9,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from nav.agents import ALGOS
 from nav.checkpoint import check_keep_policies
-from nav.collectors import START_METHODS
+from nav.collectors import check_start_method
 from nav.envs.sim import AFTER_GOAL
 from nav.replay import validate_replay_cfg
 
@@ -95,9 +95,7 @@ def validate_cfg(cfg: DictConfig) -> None:
     if threads is not None and threads != "auto" and (
             isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ValueError(f"collector.learner_threads={threads!r} must be auto, null or an integer >= 1")
-    method = cfg.collector.get("start_method", "forkserver")
-    if method not in START_METHODS:
-        raise ValueError(f"collector.start_method={method!r} must be one of {', '.join(START_METHODS)}")
+    check_start_method(cfg.collector.get("start_method", "forkserver"))
     check_keep_policies(cfg.eval.get("keep_policies", "best"))
     check_setup_keys(cfg)
     validate_replay_cfg(cfg.replay)

@@ -76,6 +76,13 @@ FORKSERVER_PRELOAD = ("torch", "torchrl", "nav.envs", "nav.collectors")
 START_METHODS = ("forkserver", "spawn")
 
 
+def check_start_method(method) -> str:
+    """``collector.start_method``, refused in one line naming it unless it is one of :data:`START_METHODS`."""
+    if method not in START_METHODS:
+        raise ValueError(f"collector.start_method={method!r} must be one of {', '.join(START_METHODS)}")
+    return method
+
+
 def _set_start_method(method: str = "forkserver") -> None:
     """Make torchrl start the collector's workers with ``method`` (``collector.start_method``).
 
@@ -87,9 +94,7 @@ def _set_start_method(method: str = "forkserver") -> None:
     handed to the collector's workers: every run of such a sweep died with "A non-serializable object was passed to
     the collector workers". Where a platform has no forkserver, ``spawn``.
     """
-    if method not in START_METHODS:
-        raise ValueError(f"collector.start_method={method!r} must be one of {', '.join(START_METHODS)}")
-    if method not in multiprocessing.get_all_start_methods():
+    if check_start_method(method) not in multiprocessing.get_all_start_methods():
         method = "spawn"
     if method == "forkserver":
         multiprocessing.set_forkserver_preload(list(FORKSERVER_PRELOAD))

@@ -274,11 +274,11 @@ def _die() -> None:
 
 def _gone(pid: int) -> bool:
     try:
-        os.kill(pid, 0)
+        os.kill(pid, 0)  # PermissionError: alive, another user's
     except ProcessLookupError:
         return True
-    except OSError:  # alive, another user's
-        return False
+    except PermissionError:
+        pass
     return False
 
 
