@@ -31,7 +31,9 @@ one seed are not independent, since a seed's policy either has learned or not, s
 the seeds that learned (the honest one: with 3 seeds against 3 it cannot go below 0.1). Mechanism columns per
 cell: training goals per 1 000 frames (``metrics.csv``: the finished episodes of each log interval times the
 moving success rate at its end, an approximation), and the mean ``actor_saturation`` and critic estimate ``q_mean``
-over the last quarter of training.
+over the last quarter of training. ``table`` also shows a cell of an approach outside the three when one was run
+(``--approaches ddpg_p``), and writes the S1 row of all eight approaches under ``setup=authors
+agent.bootstrap=gamma_n``: the d5 cells where d5 changes an approach, the full setup's runs where it does not.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ import sys
 from pathlib import Path
 
 APPROACHES = ("ddpg", "sac", "pdsrl_p")
+TABLE_ORDER = ("ddpg", "sac", "ddpg_p", "sac_p", "pddrl", "pdsrl", "pddrl_p", "pdsrl_p")  # Table I's columns
 SEEDS = (0, 1, 2)
 LEARNED_AT = 90.0  # a seed "learns" S1 when its final evaluation reaches this success %
 #: factor -> (what it switches back, the paper-value overrides; "{n_steps}" = the approach's paper n_steps)
@@ -171,6 +174,12 @@ def _training_mechanism(metrics: Path) -> tuple[float, float, float]:
             _mean(float(r["q_mean"]) for r in late if r.get("q_mean")))
 
 
+def study_approaches(study: Path) -> tuple[str, ...]:
+    """``APPROACHES`` and, after them in Table I's order, any other approach that has a cell under ``study``."""
+    found = {d.name for d in study.glob("*/train/*") if d.is_dir()}
+    return (*APPROACHES, *(a for a in TABLE_ORDER if a in found and a not in APPROACHES))
+
+
 def cells(full: Path, study: Path, approaches=APPROACHES, seeds=SEEDS) -> list[dict]:
     """One row per (factor, approach), the full setup first."""
     out = []
@@ -183,6 +192,31 @@ def cells(full: Path, study: Path, approaches=APPROACHES, seeds=SEEDS) -> list[d
     for c in out:
         c.update(_summarise(c["runs"], base[c["approach"]]["runs"] if c["factor"] != FULL else None))
     return out
+
+
+def fixed_row(full: Path, study: Path, seeds=SEEDS) -> list[dict]:
+    """S1 under ``setup=authors agent.bootstrap=gamma_n`` (the authors' setup with its gamma bug fixed), all eight
+    learned approaches: the d5 cell where d5 changes the approach, its full setup=authors runs where it does not."""
+    out = []
+    for approach in TABLE_ORDER:
+        no_op = is_no_op("d5", approach)
+        root = full if no_op else study / "d5"
+        runs = {k: st for k in seeds if (st := run_stats(root / "train" / approach / "s1" / f"seed{k}"))}
+        out.append({"approach": approach, "source": "full setup" if no_op else "d5", "runs": runs,
+                    **_summarise(runs, None)})
+    return out
+
+
+def fixed_md(row: list[dict]) -> str:
+    head = "| | " + " | ".join(c["approach"] for c in row) + " |"
+    per = " | ".join(" / ".join(f"{r['success']:.0f}" for r in c["runs"].values()) or "not run" for c in row)
+    mean = " | ".join(f"{c['mean']:.1f} ({c['learned']} of {c['n']})" if c["n"] else "—" for c in row)
+    src = " | ".join(c["source"] for c in row)
+    done = [c for c in row if c["n"] == len(SEEDS)]
+    tally = (f"{sum(c['learned'] for c in done)} of {len(SEEDS) * len(done)} runs learn S1 in the "
+             f"{len(done)} approaches with {len(SEEDS)} seeds")
+    return "\n".join([head, "|" + "---|" * (len(row) + 1), f"| final success %, per seed | {per} |",
+                      f"| mean (seeds that learned) | {mean} |", f"| runs from | {src} |", "", tally]) + "\n"
 
 
 def _summarise(runs: dict, base: dict | None) -> dict:
@@ -223,6 +257,8 @@ def table_md(rows: list[dict]) -> str:
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in rows:
         name = "none (full setup=authors)" if c["factor"] == FULL else f"{c['factor']}: {FACTORS[c['factor']][0]}"
+        if not c["n"] and c["approach"] not in APPROACHES:
+            continue  # an approach outside the study's three shows only the cells it has
         if not c["n"]:
             noop = is_no_op(c["factor"], c["approach"])
             what = "the full setup's runs (the factor changes nothing here)" if noop else "not run"
@@ -238,14 +274,17 @@ def table_md(rows: list[dict]) -> str:
 
 
 def table(args) -> int:
-    rows = cells(Path(args.full), Path(args.results))
+    full, study = Path(args.full), Path(args.results)
+    rows = cells(full, study, approaches=study_approaches(study))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     md = table_md(rows)
+    fixed = fixed_md(fixed_row(full, study))
     (out / "table.md").write_text(
         f"# One factor back from setup=authors on S1 (learned: final success >= {LEARNED_AT:.0f} %; p: two-sided "
         f"Fisher exact tests against the full setup's: of the pooled trial successes, which treats a seed's 100 trials as "
-        f"independent and is far too small, and of the seeds that learned)\n\n" + md)
+        f"independent and is far too small, and of the seeds that learned)\n\n" + md +
+        "\n## S1 under setup=authors with the gamma bug fixed (agent.bootstrap=gamma_n), all approaches\n\n" + fixed)
     with (out / "cells.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["factor", "approach", "seed", "success", "online_success", "goals_per_1k", "saturation", "q_late"])
@@ -254,7 +293,7 @@ def table(args) -> int:
                 w.writerow([c["factor"], c["approach"], k, r["success"], r["online"], r["goals_per_1k"],
                             r["saturation"], r["q_late"]])
     _plot(rows, out / "fig_factors.png")
-    print(md, end="")
+    print(md + "\n" + fixed, end="")
     return 0
 
 

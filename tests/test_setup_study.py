@@ -91,3 +91,25 @@ def test_an_interrupted_factor_stops_the_study(monkeypatch, capsys):
     assert st.main(["run", "--factors", "c", "a", "--approaches", "ddpg"]) == paper.INTERRUPTED
     assert len(calls) == 1 and "runs/setup_study/c" in calls[0]
     assert "interrupted" in capsys.readouterr().out
+
+
+def test_the_fixed_row_takes_d5_cells_where_d5_changes_the_approach_and_full_runs_where_it_does_not(tmp_path):
+    full, study = tmp_path / "authors", tmp_path / "study"
+    for k in range(3):
+        fake_run(full, "ddpg", k, 0.0)  # the gamma bug: replaced by its d5 cell
+        fake_run(full, "sac", k, 100.0)  # gamma_n already: d5 is a no-op, the full runs stand
+        fake_run(study / "d5", "ddpg", k, (100.0, 100.0, 0.0)[k])
+    fake_run(study / "d5", "ddpg_p", 0, 96.0)
+    row = {c["approach"]: c for c in st.fixed_row(full, study)}
+    assert [c for c in row] == list(st.TABLE_ORDER)
+    assert (row["ddpg"]["source"], row["ddpg"]["learned"], row["ddpg"]["n"]) == ("d5", 2, 3)
+    assert (row["sac"]["source"], row["sac"]["mean"]) == ("full setup", 100.0)
+    assert row["ddpg_p"]["n"] == 1 and row["pdsrl"]["n"] == 0
+    md = st.fixed_md(list(row.values()))
+    assert "| final success %, per seed | 100 / 100 / 0 | 100 / 100 / 100 | 96 | not run |" in md
+    assert "5 of 6 runs learn S1 in the 2 approaches with 3 seeds" in md
+    # the factor table gains the ddpg_p cell that was run, and no "not run" rows for it
+    assert st.study_approaches(study) == (*st.APPROACHES, "ddpg_p")
+    md = st.table_md(st.cells(full, study, approaches=st.study_approaches(study)))
+    assert [line for line in md.splitlines() if "| ddpg_p |" in line] == [
+        next(line for line in md.splitlines() if line.startswith("| d5:") and "| ddpg_p |" in line)]
