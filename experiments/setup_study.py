@@ -210,12 +210,15 @@ def fixed_row(full: Path, study: Path, seeds=SEEDS) -> list[dict]:
 def fixed_md(row: list[dict]) -> str:
     head = "| | " + " | ".join(c["approach"] for c in row) + " |"
     per = " | ".join(" / ".join(f"{r['success']:.0f}" for r in c["runs"].values()) or "not run" for c in row)
+    online = " | ".join(" / ".join("–" if r["online"] is None else f"{r['online']:.0f}" for r in c["runs"].values())
+                        or "not run" for c in row)
     mean = " | ".join(f"{c['mean']:.1f} ({c['learned']} of {c['n']})" if c["n"] else "—" for c in row)
     src = " | ".join(c["source"] for c in row)
     done = [c for c in row if c["n"] == len(SEEDS)]
     tally = (f"{sum(c['learned'] for c in done)} of {len(SEEDS) * len(done)} runs learn S1 in the "
              f"{len(done)} approaches with {len(SEEDS)} seeds")
     return "\n".join([head, "|" + "---|" * (len(row) + 1), f"| final success %, per seed | {per} |",
+                      f"| online actor %, per seed | {online} |",
                       f"| mean (seeds that learned) | {mean} |", f"| runs from | {src} |", "", tally]) + "\n"
 
 

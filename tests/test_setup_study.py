@@ -107,6 +107,7 @@ def test_the_fixed_row_takes_d5_cells_where_d5_changes_the_approach_and_full_run
     assert row["ddpg_p"]["n"] == 1 and row["pdsrl"]["n"] == 0
     md = st.fixed_md(list(row.values()))
     assert "| final success %, per seed | 100 / 100 / 0 | 100 / 100 / 100 | 96 | not run |" in md
+    assert "| online actor %, per seed | – / – / – | – / – / – | – | not run |" in md  # none recorded here
     assert "5 of 6 runs learn S1 in the 2 approaches with 3 seeds" in md
     # the factor table gains the ddpg_p cell that was run, and no "not run" rows for it
     assert st.study_approaches(study) == (*st.APPROACHES, "ddpg_p")
