@@ -45,8 +45,10 @@ import math
 import sys
 from pathlib import Path
 
+from nav.reporting.tables import APPROACHES as TABLE_I_APPROACHES
+
 APPROACHES = ("ddpg", "sac", "pdsrl_p")
-TABLE_ORDER = ("ddpg", "sac", "ddpg_p", "sac_p", "pddrl", "pdsrl", "pddrl_p", "pdsrl_p")  # Table I's columns
+TABLE_ORDER = tuple(a for a in TABLE_I_APPROACHES if a != "bba")  # the learned approaches, in Table I's order
 SEEDS = (0, 1, 2)
 LEARNED_AT = 90.0  # a seed "learns" S1 when its final evaluation reaches this success %
 #: factor -> (what it switches back, the paper-value overrides; "{n_steps}" = the approach's paper n_steps)
@@ -219,7 +221,7 @@ def fixed_md(row: list[dict]) -> str:
              f"{len(done)} approaches with {len(SEEDS)} seeds")
     return "\n".join([head, "|" + "---|" * (len(row) + 1), f"| final success %, per seed | {per} |",
                       f"| online actor %, per seed | {online} |",
-                      f"| mean (seeds that learned) | {mean} |", f"| runs from | {src} |", "", tally]) + "\n"
+                      f"| mean % (seeds learned) | {mean} |", f"| runs from | {src} |", "", tally]) + "\n"
 
 
 def _summarise(runs: dict, base: dict | None) -> dict:
