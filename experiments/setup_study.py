@@ -65,7 +65,9 @@ FACTORS: dict[str, tuple[str, tuple[str, ...]]] = {
     "h": ("1 000 random warm-up frames, utd_ratio 1", ("collector.init_random_frames=1000", "optim.utd_ratio=1.0")),
 }
 #: factor -> algorithms whose setup=authors value equals the paper value already (the cell would repeat the full row)
-NO_OP: dict[str, frozenset[str]] = {"d5": frozenset({"sac", "pddrl"})}
+NO_OP: dict[str, frozenset[str]] = {"d5": frozenset({"sac", "pddrl"}), "d": frozenset({"pddrl"})}
+#: factor -> (the factor whose cell it equals, for these algorithms): PDSRL's paper returns are 5-step with gamma^5
+SAME_AS: dict[str, tuple[str, frozenset[str]]] = {"d": ("d5", frozenset({"pdsrl"}))}
 DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "e")  # expected to matter most first
 PAPER_N_STEPS = {"ddpg": 1, "sac": 1, "pddrl": 5, "pdsrl": 5}
 FULL = "full"  # the row of the full setup=authors runs
@@ -75,6 +77,12 @@ STUDY_RESULTS = "experiments/results/setup_study/runs"  # the exported cells, on
 def is_no_op(factor: str, approach: str) -> bool:
     """Whether switching ``factor`` back leaves ``approach`` as in the full setup (``NO_OP``): nothing to run."""
     return approach.removesuffix("_p") in NO_OP.get(factor, ())
+
+
+def same_as(factor: str, approach: str) -> str | None:
+    """The factor whose cell ``factor``'s cell of ``approach`` repeats (``SAME_AS``), or None."""
+    other, algos = SAME_AS.get(factor, (None, frozenset()))
+    return other if approach.removesuffix("_p") in algos else None
 
 
 def overrides(factor: str, approach: str) -> list[str]:
@@ -98,6 +106,9 @@ def run(args) -> int:
         for approach in args.approaches:
             if is_no_op(factor, approach):
                 print(f"[setup_study] factor {factor} leaves {approach} as in the full setup: skipped", flush=True)
+                continue
+            if other := same_as(factor, approach):
+                print(f"[setup_study] factor {factor} of {approach} is its {other} cell: skipped", flush=True)
                 continue
             groups.setdefault(tuple(overrides(factor, approach)), []).append(approach)
         for ovs, approaches in groups.items():
@@ -266,7 +277,9 @@ def table_md(rows: list[dict]) -> str:
             continue  # an approach outside the study's three shows only the cells it has
         if not c["n"]:
             noop = is_no_op(c["factor"], c["approach"])
-            what = "the full setup's runs (the factor changes nothing here)" if noop else "not run"
+            other = same_as(c["factor"], c["approach"])
+            what = ("the full setup's runs (the factor changes nothing here)" if noop
+                    else f"the {other} cell's runs (the same settings)" if other else "not run")
             lines.append(f"| {name} | {c['approach']} | {what} | | | | | | | | | |")
             continue
         per = " / ".join(f"{s:.0f}" for s in c["per_seed"])

@@ -82,6 +82,18 @@ def test_d5_skips_exactly_the_algorithms_that_bootstrap_with_gamma_n_already():
     assert st.overrides("d5", "ddpg") == ["setup=authors", "agent.bootstrap=gamma_n"]
 
 
+def test_d_is_skipped_where_the_paper_returns_are_the_authors_or_d5s():
+    import yaml
+
+    authors = yaml.safe_load((Path(__file__).parents[1] / "configs/setup/authors.yaml").read_text())
+    assert authors["agent"]["n_steps"] == 5 == st.PAPER_N_STEPS["pddrl"] == st.PAPER_N_STEPS["pdsrl"]
+    # PDDRL: 5 steps, gamma^5 in both setups; PDSRL: the paper's returns are d5's (5 steps, gamma^5)
+    assert st.is_no_op("d", "pddrl_p") and not st.is_no_op("d", "pdsrl_p")
+    assert st.same_as("d", "pdsrl_p") == "d5" and st.same_as("d", "ddpg") is None and st.same_as("d5", "pdsrl") is None
+    row = {"factor": "d", "approach": "pdsrl_p", "n": 0}
+    assert "the d5 cell's runs" in st.table_md([row])
+
+
 def test_an_interrupted_factor_stops_the_study(monkeypatch, capsys):
     """SIGTERM / Ctrl-C reaches nav.paper, whose runs checkpoint; the study must not go on to the next factor."""
     import nav.sweep.paper as paper
