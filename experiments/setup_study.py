@@ -193,14 +193,18 @@ def study_approaches(study: Path) -> tuple[str, ...]:
     return (*APPROACHES, *(a for a in TABLE_ORDER if a in found and a not in APPROACHES))
 
 
+def cell_runs(root: Path, approach: str, seeds=SEEDS) -> dict[int, dict]:
+    """seed -> ``run_stats`` of the finished S1 runs of ``approach`` below ``root`` (a results tree)."""
+    return {k: st for k in seeds if (st := run_stats(root / "train" / approach / "s1" / f"seed{k}"))}
+
+
 def cells(full: Path, study: Path, approaches=APPROACHES, seeds=SEEDS) -> list[dict]:
     """One row per (factor, approach), the full setup first."""
     out = []
     for factor in (FULL, *FACTORS):
         root = full if factor == FULL else study / factor
         for approach in approaches:
-            runs = {k: st for k in seeds if (st := run_stats(root / "train" / approach / "s1" / f"seed{k}"))}
-            out.append({"factor": factor, "approach": approach, "runs": runs})
+            out.append({"factor": factor, "approach": approach, "runs": cell_runs(root, approach, seeds)})
     base = {c["approach"]: c for c in out if c["factor"] == FULL}
     for c in out:
         c.update(_summarise(c["runs"], base[c["approach"]]["runs"] if c["factor"] != FULL else None))
@@ -213,8 +217,7 @@ def fixed_row(full: Path, study: Path, seeds=SEEDS) -> list[dict]:
     out = []
     for approach in TABLE_ORDER:
         no_op = is_no_op("d5", approach)
-        root = full if no_op else study / "d5"
-        runs = {k: st for k in seeds if (st := run_stats(root / "train" / approach / "s1" / f"seed{k}"))}
+        runs = cell_runs(full if no_op else study / "d5", approach, seeds)
         out.append({"approach": approach, "source": "full setup" if no_op else "d5", "runs": runs,
                     **_summarise(runs, None)})
     return out
@@ -222,16 +225,17 @@ def fixed_row(full: Path, study: Path, seeds=SEEDS) -> list[dict]:
 
 def fixed_md(row: list[dict]) -> str:
     head = "| | " + " | ".join(c["approach"] for c in row) + " |"
-    per = " | ".join(" / ".join(f"{r['success']:.0f}" for r in c["runs"].values()) or "not run" for c in row)
-    online = " | ".join(" / ".join("–" if r["online"] is None else f"{r['online']:.0f}" for r in c["runs"].values())
-                        or "not run" for c in row)
+    def per_seed(key: str) -> str:  # one cell per approach: each seed's value of ``key``, "–" where it has none
+        return " | ".join(" / ".join("–" if r[key] is None else f"{r[key]:.0f}" for r in c["runs"].values())
+                          or "not run" for c in row)
+
     mean = " | ".join(f"{c['mean']:.1f} ({c['learned']} of {c['n']})" if c["n"] else "—" for c in row)
     src = " | ".join(c["source"] for c in row)
     done = [c for c in row if c["n"] == len(SEEDS)]
     tally = (f"{sum(c['learned'] for c in done)} of {len(SEEDS) * len(done)} runs learn S1 in the "
              f"{len(done)} approaches with {len(SEEDS)} seeds")
-    return "\n".join([head, "|" + "---|" * (len(row) + 1), f"| final success %, per seed | {per} |",
-                      f"| online actor %, per seed | {online} |",
+    return "\n".join([head, "|" + "---|" * (len(row) + 1), f"| final success %, per seed | {per_seed('success')} |",
+                      f"| online actor %, per seed | {per_seed('online')} |",
                       f"| mean % (seeds learned) | {mean} |", f"| runs from | {src} |", "", tally]) + "\n"
 
 
