@@ -18,6 +18,9 @@ The full setup is ``setup=authors`` (configs/setup/authors.yaml; its S1 runs are
   SAC and PDDRL, whose authors' code used gamma^5 already, so run it for DDPG and PDSRL-P;
 - e: final-layer U(+-3e-3) init and the default SAC-family actor init (authors: torch default; std 1 at the start);
 - h: 1 000 random warm-up frames and utd_ratio 1 (authors: none, 0.5; both at the paper's 30 000 updates on S1).
+- fixed: not one factor but the authors' two bugs fixed together, every other difference kept: d5 and the paper's
+  goal rejection (training goals 0.3 m clear of walls and outside the goal radius of the start). Run it for all
+  eight approaches: it is the bug-free candidate for the default.
 
 i (the target actor against the online one) is the second final evaluation every ``setup=authors`` run makes.
 
@@ -63,6 +66,8 @@ FACTORS: dict[str, tuple[str, tuple[str, ...]]] = {
     "d5": ("5-step returns kept, bootstrapped with gamma^5 (the gamma bug fixed)", ("agent.bootstrap=gamma_n",)),
     "e": ("final-layer init 3e-3, default actor init", ("agent.final_layer_init=0.003", "agent.actor_init=default")),
     "h": ("1 000 random warm-up frames, utd_ratio 1", ("collector.init_random_frames=1000", "optim.utd_ratio=1.0")),
+    "fixed": ("both bugs fixed: gamma^5 bootstrap (d5), goals rejected near walls / start (half of b)",
+              ("agent.bootstrap=gamma_n", "env.goal_rejection=true")),
 }
 #: factor -> algorithms whose setup=authors value equals the paper value already (the cell would repeat the full row)
 NO_OP: dict[str, frozenset[str]] = {"d5": frozenset({"sac", "pddrl"}), "d": frozenset({"pddrl"})}
