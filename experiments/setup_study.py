@@ -36,7 +36,8 @@ cell: training goals per 1 000 frames (``metrics.csv``: the finished episodes of
 moving success rate at its end, an approximation), and the mean ``actor_saturation`` and critic estimate ``q_mean``
 over the last quarter of training. ``table`` also shows a cell of an approach outside the three when one was run
 (``--approaches ddpg_p``), and writes the S1 row of all eight approaches under ``setup=authors
-agent.bootstrap=gamma_n``: the d5 cells where d5 changes an approach, the full setup's runs where it does not.
+agent.bootstrap=gamma_n``: the d5 cells where d5 changes an approach, the full setup's runs where it does not;
+and the S1 row with both bugs fixed: the ``fixed`` cells of all eight.
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ FACTORS: dict[str, tuple[str, tuple[str, ...]]] = {
 NO_OP: dict[str, frozenset[str]] = {"d5": frozenset({"sac", "pddrl"}), "d": frozenset({"pddrl"})}
 #: factor -> (the factor whose cell it equals, for these algorithms): PDSRL's paper returns are 5-step with gamma^5
 SAME_AS: dict[str, tuple[str, frozenset[str]]] = {"d": ("d5", frozenset({"pdsrl"}))}
-DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "e")  # expected to matter most first
+DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "e", "fixed")  # expected to matter most first
 PAPER_N_STEPS = {"ddpg": 1, "sac": 1, "pddrl": 5, "pdsrl": 5}
 FULL = "full"  # the row of the full setup=authors runs
 STUDY_RESULTS = "experiments/results/setup_study/runs"  # the exported cells, one folder per factor
@@ -216,14 +217,15 @@ def cells(full: Path, study: Path, approaches=APPROACHES, seeds=SEEDS) -> list[d
     return out
 
 
-def fixed_row(full: Path, study: Path, seeds=SEEDS) -> list[dict]:
-    """S1 under ``setup=authors agent.bootstrap=gamma_n`` (the authors' setup with its gamma bug fixed), all eight
-    learned approaches: the d5 cell where d5 changes the approach, its full setup=authors runs where it does not."""
+def fixed_row(full: Path, study: Path, seeds=SEEDS, factor: str = "d5") -> list[dict]:
+    """S1 of all eight learned approaches under ``setup=authors`` with ``factor``'s overrides: ``d5`` (the gamma bug
+    fixed) or ``fixed`` (both bugs fixed). The factor's cell where it changes the approach, the full setup=authors
+    runs where it does not (``NO_OP``)."""
     out = []
     for approach in TABLE_ORDER:
-        no_op = is_no_op("d5", approach)
-        runs = cell_runs(full if no_op else study / "d5", approach, seeds)
-        out.append({"approach": approach, "source": "full setup" if no_op else "d5", "runs": runs,
+        no_op = is_no_op(factor, approach)
+        runs = cell_runs(full if no_op else study / factor, approach, seeds)
+        out.append({"approach": approach, "source": "full setup" if no_op else factor, "runs": runs,
                     **_summarise(runs, None)})
     return out
 
@@ -307,11 +309,14 @@ def table(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     md = table_md(rows)
     fixed = fixed_md(fixed_row(full, study))
+    both = fixed_md(fixed_row(full, study, factor="fixed"))
     (out / "table.md").write_text(
         f"# One factor back from setup=authors on S1 (learned: final success >= {LEARNED_AT:.0f} %; p: two-sided "
         f"Fisher exact tests against the full setup's: of the pooled trial successes, which treats a seed's 100 trials as "
         f"independent and is far too small, and of the seeds that learned)\n\n" + md +
-        "\n## S1 under setup=authors with the gamma bug fixed (agent.bootstrap=gamma_n), all approaches\n\n" + fixed)
+        "\n## S1 under setup=authors with the gamma bug fixed (agent.bootstrap=gamma_n), all approaches\n\n" + fixed +
+        "\n## S1 under setup=authors with both bugs fixed (agent.bootstrap=gamma_n env.goal_rejection=true), "
+        "all approaches\n\n" + both)
     with (out / "cells.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["factor", "approach", "seed", "success", "online_success", "goals_per_1k", "saturation", "q_late"])
@@ -320,7 +325,7 @@ def table(args) -> int:
                 w.writerow([c["factor"], c["approach"], k, r["success"], r["online"], r["goals_per_1k"],
                             r["saturation"], r["q_late"]])
     _plot(rows, out / "fig_factors.png")
-    print(md + "\n" + fixed, end="")
+    print(md + "\n" + fixed + "\n" + both, end="")
     return 0
 
 

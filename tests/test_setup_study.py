@@ -126,3 +126,20 @@ def test_the_fixed_row_takes_d5_cells_where_d5_changes_the_approach_and_full_run
     md = st.table_md(st.cells(full, study, approaches=st.study_approaches(study)))
     assert [line for line in md.splitlines() if "| ddpg_p |" in line] == [
         next(line for line in md.splitlines() if line.startswith("| d5:") and "| ddpg_p |" in line)]
+
+
+def test_the_both_bugs_fixed_row_runs_every_approach_and_reads_only_its_own_cells(tmp_path):
+    assert st.overrides("fixed", "sac") == ["setup=authors", "agent.bootstrap=gamma_n", "env.goal_rejection=true"]
+    assert not any(st.is_no_op("fixed", a) for a in st.TABLE_ORDER)  # goal rejection changes every approach
+    full, study = tmp_path / "authors", tmp_path / "study"
+    fake_run(full, "sac", 0, 100.0)  # a full-setup run is no stand-in here: the goals differ
+    fake_run(study / "d5", "ddpg", 0, 100.0)
+    fake_run(study / "fixed", "ddpg", 0, 40.0)
+    row = {c["approach"]: c for c in st.fixed_row(full, study, factor="fixed")}
+    assert (row["ddpg"]["source"], row["ddpg"]["mean"]) == ("fixed", 40.0)
+    assert row["sac"]["n"] == 0 and row["sac"]["source"] == "fixed"
+    out = tmp_path / "out"
+    assert st.main(["table", "--full", str(full), "--results", str(study), "--out", str(out)]) == 0
+    md = (out / "table.md").read_text()
+    both = md.split("## S1 under setup=authors with both bugs fixed")[1]
+    assert "| final success %, per seed | 40 | not run |" in both
