@@ -262,6 +262,21 @@ def test_setup_authors_composes_to_the_authors_values():
     validate_cfg(compose_train("setup=authors", "agent=sac_p"))
 
 
+@pytest.mark.parametrize("agent", ["ddpg", "sac_p", "pddrl", "pdsrl_p"])
+def test_setup_authors_fixed_is_the_study_fixed_cell(agent):
+    """authors_fixed = setup=authors with the two bugs fixed (experiments/setup_study.py's ``fixed`` overrides)."""
+    from experiments.setup_study import overrides
+
+    fixed = OmegaConf.to_container(compose_train("setup=authors_fixed", f"agent={agent}"), resolve=True)
+    cell = OmegaConf.to_container(compose_train(*overrides("fixed", agent), f"agent={agent}"), resolve=True)
+    assert (fixed["agent"]["bootstrap"], fixed["env"]["goal_rejection"]) == ("gamma_n", True)
+    assert fixed["setup"]["name"] == "authors_fixed" and fixed["env"]["action_map"] == "clip"
+    for c in (fixed, cell):
+        del c["setup"]
+    assert fixed == cell
+    validate_cfg(compose_train("setup=authors_fixed", f"agent={agent}"))
+
+
 def test_setup_paper_is_the_default_and_changes_nothing():
     default, paper = (OmegaConf.to_container(compose_train(*o), resolve=True) for o in ((), ("setup=paper",)))
     assert default == paper
