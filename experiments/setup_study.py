@@ -315,8 +315,8 @@ def table(args) -> int:
         f"Fisher exact tests against the full setup's: of the pooled trial successes, which treats a seed's 100 trials as "
         f"independent and is far too small, and of the seeds that learned)\n\n" + md +
         "\n## S1 under setup=authors with the gamma bug fixed (agent.bootstrap=gamma_n), all approaches\n\n" + fixed +
-        "\n## S1 under setup=authors with both bugs fixed (agent.bootstrap=gamma_n env.goal_rejection=true), "
-        "all approaches\n\n" + both)
+        "\n## S1 under setup=authors_fixed (both bugs fixed: setup=authors agent.bootstrap=gamma_n "
+        "env.goal_rejection=true), all approaches\n\n" + both)
     with (out / "cells.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["factor", "approach", "seed", "success", "online_success", "goals_per_1k", "saturation", "q_late"])
@@ -346,7 +346,7 @@ def _plot(rows: list[dict], path: Path) -> None:
             x = i + (j - (len(APPROACHES) - 1) / 2) * width
             ax.bar(x, c["mean"], width, color=f"C{j}", label=approach if i == 0 else None, alpha=0.8)
             ax.scatter([x] * len(c["per_seed"]), c["per_seed"], color="k", s=8, zorder=3)
-    ax.set_xticks(range(len(factors)), ["full" if f == FULL else f"{f} back" for f in factors])
+    ax.set_xticks(range(len(factors)), [{FULL: "full", "fixed": "both bugs fixed"}.get(f, f"{f} back") for f in factors])
     ax.set_ylabel("final success % (S1)")
     ax.set_ylim(0, 105)
     ax.set_title("setup=authors, one factor switched back to the paper setup")

@@ -141,5 +141,5 @@ def test_the_both_bugs_fixed_row_runs_every_approach_and_reads_only_its_own_cell
     out = tmp_path / "out"
     assert st.main(["table", "--full", str(full), "--results", str(study), "--out", str(out)]) == 0
     md = (out / "table.md").read_text()
-    both = md.split("## S1 under setup=authors with both bugs fixed")[1]
+    both = md.split("## S1 under setup=authors_fixed")[1]
     assert "| final success %, per seed | 40 | not run |" in both
