@@ -67,13 +67,17 @@ FACTORS: dict[str, tuple[str, tuple[str, ...]]] = {
     "d5": ("5-step returns kept, bootstrapped with gamma^5 (the gamma bug fixed)", ("agent.bootstrap=gamma_n",)),
     "e": ("final-layer init 3e-3, default actor init", ("agent.final_layer_init=0.003", "agent.actor_init=default")),
     "h": ("1 000 random warm-up frames, utd_ratio 1", ("collector.init_random_frames=1000", "optim.utd_ratio=1.0")),
-    "fixed": ("both bugs fixed: gamma^5 bootstrap (d5), goals rejected near walls / start (half of b)",
-              ("agent.bootstrap=gamma_n", "env.goal_rejection=true")),
 }
+FACTORS["fixed"] = ("both bugs fixed: gamma^5 bootstrap (d5), goals rejected near walls / start (half of b)",
+                    (*FACTORS["d5"][1], "env.goal_rejection=true"))
 #: factor -> algorithms whose setup=authors value equals the paper value already (the cell would repeat the full row)
 NO_OP: dict[str, frozenset[str]] = {"d5": frozenset({"sac", "pddrl"}), "d": frozenset({"pddrl"})}
 #: factor -> (the factor whose cell it equals, for these algorithms): PDSRL's paper returns are 5-step with gamma^5
 SAME_AS: dict[str, tuple[str, frozenset[str]]] = {"d": ("d5", frozenset({"pdsrl"}))}
+#: factor -> the heading of its S1 row of all eight approaches (``fixed_row``) in table.md
+EIGHT_ROWS = {"d5": "setup=authors with the gamma bug fixed (agent.bootstrap=gamma_n)",
+              "fixed": "setup=authors_fixed (both bugs fixed: setup=authors agent.bootstrap=gamma_n "
+                       "env.goal_rejection=true)"}
 DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "e", "fixed")  # expected to matter most first
 PAPER_N_STEPS = {"ddpg": 1, "sac": 1, "pddrl": 5, "pdsrl": 5}
 FULL = "full"  # the row of the full setup=authors runs
@@ -308,15 +312,12 @@ def table(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     md = table_md(rows)
-    fixed = fixed_md(fixed_row(full, study))
-    both = fixed_md(fixed_row(full, study, factor="fixed"))
+    eight = "".join(f"\n## S1 under {title}, all approaches\n\n" + fixed_md(fixed_row(full, study, factor=f))
+                    for f, title in EIGHT_ROWS.items())
     (out / "table.md").write_text(
         f"# One factor back from setup=authors on S1 (learned: final success >= {LEARNED_AT:.0f} %; p: two-sided "
         f"Fisher exact tests against the full setup's: of the pooled trial successes, which treats a seed's 100 trials as "
-        f"independent and is far too small, and of the seeds that learned)\n\n" + md +
-        "\n## S1 under setup=authors with the gamma bug fixed (agent.bootstrap=gamma_n), all approaches\n\n" + fixed +
-        "\n## S1 under setup=authors_fixed (both bugs fixed: setup=authors agent.bootstrap=gamma_n "
-        "env.goal_rejection=true), all approaches\n\n" + both)
+        f"independent and is far too small, and of the seeds that learned)\n\n" + md + eight)
     with (out / "cells.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["factor", "approach", "seed", "success", "online_success", "goals_per_1k", "saturation", "q_late"])
@@ -325,7 +326,7 @@ def table(args) -> int:
                 w.writerow([c["factor"], c["approach"], k, r["success"], r["online"], r["goals_per_1k"],
                             r["saturation"], r["q_late"]])
     _plot(rows, out / "fig_factors.png")
-    print(md + "\n" + fixed + "\n" + both, end="")
+    print(md + eight, end="")
     return 0
 
 
