@@ -9,7 +9,7 @@ defaults:
   - logger: csv           # csv | tensorboard | rerun | none
   - env: paper            # paper | authors (the authors' code's goal / collision radii, 0.35 / 0.18 m)
   - _self_
-  - setup: paper          # paper (the paper's printed settings) | authors (how the authors' code trained: docs/setups.md) | authors_fixed (authors without its two bugs)
+  - setup: authors_fixed  # paper (the paper's printed settings) | authors (how the authors' code trained: docs/setups.md) | authors_fixed (authors without its two bugs)
 
 seed: 0                   # seeds the learner, each worker (seed + worker index) and the evaluation agent
 device: auto              # learner device: auto (cuda when present) | cpu | cuda; collection always runs on CPU

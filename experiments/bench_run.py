@@ -42,8 +42,8 @@ def main():
     ap.add_argument("--out", default=None, help="run directories (default: a temporary directory)")
     args = ap.parse_args()
     out = Path(args.out or tempfile.mkdtemp(prefix="bench_run_"))
-    common = [f"agent={args.agent}", f"scenario={args.scenario}", f"seed={args.seed}", "logger=csv", "progress=false",
-              "collector.learner_threads=1"]
+    common = ["setup=paper", f"agent={args.agent}", f"scenario={args.scenario}", f"seed={args.seed}", "logger=csv",
+              "progress=false", "collector.learner_threads=1"]
     if args.frames:
         common.append(f"collector.total_frames={args.frames}")
     common += shlex.split(args.extra)

@@ -35,8 +35,8 @@ def one_run(agent: str, workers: int, method: str) -> tuple[float, list]:
     from nav.train import train
 
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        cfg = compose("train", overrides=[*SHORT, f"agent={agent}", f"collector.num_workers={workers}",
-                                          f"collector.start_method={method}"])
+        cfg = compose("train", overrides=["setup=paper", *SHORT, f"agent={agent}",
+                                          f"collector.num_workers={workers}", f"collector.start_method={method}"])
     with tempfile.TemporaryDirectory() as d:
         t = time.perf_counter()
         train(cfg, Path(d))

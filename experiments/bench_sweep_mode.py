@@ -40,7 +40,7 @@ def main():
     args = ap.parse_args()
     out = Path(args.out or tempfile.mkdtemp(prefix="bench_sweep_mode_"))
     common = [
-        f"agent={args.agent}", f"scenario={args.scenario}", f"collector.total_frames={args.frames}",
+        "setup=paper", f"agent={args.agent}", f"scenario={args.scenario}", f"collector.total_frames={args.frames}",
         "logger=none", "progress=false", "eval.every_frames=0", "eval.final_trials_per_target=1",
     ]
     py = [sys.executable, "-m", "nav.train"]

@@ -158,7 +158,8 @@ def main() -> None:
     out = a.out or ROOT / "experiments/results/dead_critic" / f"trace_{a.agent}_{a.scenario}_seed{a.seed}.csv"
     out.parent.mkdir(parents=True, exist_ok=True)
 
-    overrides = [f"agent={a.agent}", f"scenario={a.scenario}", f"seed={a.seed}", f"collector.total_frames={a.frames}",
+    overrides = ["setup=paper", f"agent={a.agent}", f"scenario={a.scenario}", f"seed={a.seed}",
+                 f"collector.total_frames={a.frames}",
                  "collector.learner_threads=1", "progress=false", "eval.final_trials_per_target=1",
                  "eval.final_sampled=false", *a.overrides]
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):

@@ -74,7 +74,7 @@ def q_range(agent, obs: torch.Tensor, grid: int = 11) -> float:
 
 def run(agent_name: str, scenario: str, seed: int, a) -> dict:
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
-        cfg = compose("train", overrides=[f"agent={agent_name}", f"scenario={scenario}", f"seed={seed}",
+        cfg = compose("train", overrides=["setup=paper", f"agent={agent_name}", f"scenario={scenario}", f"seed={seed}",
                                           "device=cpu", "optim.precision=fp32"])
     seed_everything(seed)
     agent = make_agent(cfg, Bounded(-1.0, 1.0, shape=(2,)))

@@ -147,9 +147,11 @@ def test_goal_reward():
 @pytest.mark.parametrize("preset, goal_at, collide_at", [("paper", 0.25, 0.12), ("authors", 0.35, 0.18)])
 def test_env_preset_radii(preset, goal_at, collide_at):
     """configs/env/<preset>.yaml reaches the simulator: a goal registers just inside its goal radius and not just
-    outside, a collision just inside its collision range and not just outside; every other knob is the paper's."""
+    outside, a collision just inside its collision range and not just outside; every other knob is the paper's.
+    Under setup=paper: every other setup sets the radii itself, after the env group."""
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        cfg, paper = compose("train", overrides=[f"env={preset}"]), compose("train")
+        cfg = compose("train", overrides=[f"env={preset}", "setup=paper"])
+        paper = compose("train", overrides=["setup=paper"])
     knobs = train_env_knobs(cfg)
     others = {k: v for k, v in train_env_knobs(paper).items() if k not in ("goal_radius", "collision_range")}
     assert {k: knobs[k] for k in others} == others

@@ -116,6 +116,23 @@ def test_crashed_run_is_recorded_not_retried(tmp_path):
     assert (tmp_path / "results" / "train" / "ddpg" / "s1" / "seed0" / "crashed.json").is_file()
 
 
+def test_table_one_runs_pin_the_paper_setup(tmp_path):
+    """Table I is the paper setup's although training defaults to setup=authors_fixed; a train argument that names
+    a setup (the setups' own trees, experiments/setup_study.py) replaces the pin."""
+    from hydra import compose, initialize_config_dir
+
+    from nav.resources import config_dir
+
+    cell = paper.Cell("ddpg", "s2", 1)
+    cmd = paper.train_command(cell, tmp_path, resume=False)
+    assert cmd.count("setup=paper") == 1
+    with initialize_config_dir(str(config_dir()), version_base=None):
+        cfg = compose("train", overrides=[a for a in cmd[3:] if not a.startswith("hydra.")])
+    assert cfg.setup.name == "paper" and cfg.env.goal_radius == 0.25 and int(cfg.collector.total_frames) == 200000
+    cmd = paper.train_command(cell, tmp_path, resume=False, train_args=["setup=authors"])
+    assert "setup=paper" not in cmd and cmd[-1] == "setup=authors"
+
+
 def test_dry_run_commands_compose_with_the_configs(tmp_path, capsys):
     """--dry-run prints the whole sweep; every override of a training / evaluation command exists in the real
     configs (train.yaml's groups, evaluate.yaml)."""

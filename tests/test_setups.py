@@ -67,7 +67,7 @@ def test_env_action_spec_is_the_physical_box_under_clip():
     spec = env_action_spec(cfg)
     torch.testing.assert_close(spec.space.low, torch.tensor([-0.1, -1.5]))
     torch.testing.assert_close(spec.space.high, torch.tensor([0.12, 1.5]))
-    spec = env_action_spec(compose_train())
+    spec = env_action_spec(compose_train("setup=paper"))
     torch.testing.assert_close(spec.space.low, -torch.ones(2))
 
 
@@ -277,11 +277,25 @@ def test_setup_authors_fixed_is_the_study_fixed_cell(agent):
     validate_cfg(compose_train("setup=authors_fixed", f"agent={agent}"))
 
 
-def test_setup_paper_is_the_default_and_changes_nothing():
-    default, paper = (OmegaConf.to_container(compose_train(*o), resolve=True) for o in ((), ("setup=paper",)))
-    assert default == paper
-    assert default["setup"]["name"] == "paper" and default["env"]["action_map"] == "affine"
-    assert default["collector"]["total_frames"] == 30000 and default["agent"]["bootstrap"] == "gamma_n"
+def test_setup_authors_fixed_is_the_default_and_paper_keeps_the_printed_settings():
+    default, fixed, paper = (OmegaConf.to_container(compose_train(*o), resolve=True)
+                             for o in ((), ("setup=authors_fixed",), ("setup=paper",)))
+    assert default == fixed and default["env"]["goal_radius"] == 0.35
+    assert default["collector"]["total_frames"] == 60000 and default["agent"]["bootstrap"] == "gamma_n"
+    assert paper["setup"]["name"] == "paper" and paper["env"]["action_map"] == "affine"
+    assert paper["env"]["goal_radius"] == 0.25 and paper["collector"]["total_frames"] == 30000
+
+
+def test_final_best_follows_the_periodic_evaluations_under_authors():
+    """setup=authors evaluates the best periodic snapshot when there is one; without periodic evaluations it skips
+    it instead of refusing the run. Asked for explicitly, the impossible combination is still refused."""
+    assert compose_train("setup=authors").eval.final_best is True
+    for off in ("eval.every_frames=0", "eval.keep_policies=none"):
+        cfg = compose_train("setup=authors", off)
+        assert cfg.eval.final_best is False
+        validate_cfg(cfg)
+    with pytest.raises(ValueError, match="eval.final_best=true"):
+        validate_cfg(compose_train("setup=paper", "eval.final_best=true", "eval.every_frames=0"))
 
 
 def test_a_factor_switches_back_alone():

@@ -20,8 +20,9 @@ from torchrl.data import TensorDictPrioritizedReplayBuffer
 from nav.checkpoint import load_checkpoint
 from nav.train import train
 
-# no periodic evaluation (not what is tested here); last.pt keeps the replay (the default, stated anyway)
-PER_RUN = ["agent=ddpg_p", "eval.every_frames=0", "checkpoint.save_replay=true"]
+# no periodic evaluation (not what is tested here); last.pt keeps the replay (the default, stated anyway); the paper
+# setup, whose DDPG-P has 1-step returns, so that every frame is one stored transition
+PER_RUN = ["setup=paper", "agent=ddpg_p", "eval.every_frames=0", "checkpoint.save_replay=true"]
 
 
 

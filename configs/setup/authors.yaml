@@ -33,4 +33,5 @@ optim:
 eval:
   actor: target              # i: their evaluation agent runs the target actor
   final_both_actors: true    # i: the final evaluation also runs the online actor
-  final_best: true           # i: and the best periodic snapshot (they tested one hand-picked snapshot per cell)
+  final_best: ${nav.keeps_best:${eval.every_frames},${eval.keep_policies}}  # i: and the best periodic snapshot
+  # (they tested one hand-picked snapshot per cell), whenever periodic evaluations keep one

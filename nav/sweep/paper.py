@@ -114,9 +114,13 @@ def run_state(run: Path, retry_crashed: bool = False) -> str:
 
 def train_command(cell: Cell, out: Path, *, resume: bool, threads: int | str = "auto", quick: bool = False, train_args=(),
                   python=sys.executable) -> list[str]:
+    """The ``nav.train`` command of a cell. Table I is the paper setup's: ``setup=paper`` unless a train argument
+    names another setup (the training default is ``setup=authors_fixed``)."""
     run = cell.run_dir(out)
     cmd = [python, "-m", "nav.train", f"agent={cell.approach}", f"scenario={cell.scenario}", f"seed={cell.seed}",
            f"hydra.run.dir={run}", f"collector.learner_threads={threads}", "progress=false"]
+    if not any(str(a).startswith("setup=") for a in train_args):
+        cmd.append("setup=paper")
     if resume:
         cmd.append(f"resume={run}")
     return cmd + list(QUICK_TRAIN if quick else ()) + list(train_args)
