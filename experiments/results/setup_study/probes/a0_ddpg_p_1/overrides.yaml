@@ -1,0 +1,9 @@
+- agent=ddpg_p
+- scenario=s1
+- seed=1
+- collector.learner_threads=1
+- progress=false
+- setup=authors
+- agent.bootstrap=gamma_n
+- env.goal_rejection=true
+- replay.alpha=0
