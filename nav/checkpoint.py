@@ -127,7 +127,7 @@ ARCH_KEYS = ("obs_dim", "hidden", "num_atoms", "num_quantiles", "head", "n_cos",
 
 
 def check_compatible(ckpt: dict, cfg: DictConfig) -> None:
-    """Refuse to resume a run with another agent, scenario, network shape or a smaller replay than the
+    """Refuse to resume a run with another agent, scenario, setup, network shape or a smaller replay than the
     checkpoint's, naming the key and both values."""
     if ckpt.get("kind") == "policy":
         raise CheckpointError(f"checkpoint {ckpt.get('path')} is an evaluation snapshot (the policy weights only: no "
@@ -141,6 +141,12 @@ def check_compatible(ckpt: dict, cfg: DictConfig) -> None:
                 f"but this run has {key}={value!r}; resume with the same agent and scenario"
             )
     saved = ckpt.get("cfg") or {}
+    if saved:  # a setup sets many keys at once: name it, not the first key it changed (a run before setups: paper)
+        then, now = (str((c.get("setup") or {}).get("name") or "paper") for c in (saved, cfg))
+        if then != now:
+            raise CheckpointError(
+                f"checkpoint {ckpt.get('path')} was trained with setup={then}, but this run has setup={now} (the "
+                f"training default is setup=authors_fixed); resume with setup={then}")
     saved_agent = saved.get("agent") or {}
     now_agent = OmegaConf.to_container(cfg.agent, resolve=True)
     for key in ARCH_KEYS:

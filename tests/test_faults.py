@@ -141,6 +141,17 @@ def test_resume_with_other_network_or_smaller_replay_is_refused():
     check_compatible(_ckpt_for(cfg), make_cfg("agent=sac", "replay.size=4000"))  # a larger buffer is fine
 
 
+def test_resume_under_another_setup_names_the_setup():
+    """A run trained under setup=paper (every run before the default changed) resumed with the default setup: the
+    refusal names both setups, not the first of the keys they set differently."""
+    paper = make_cfg("agent=sac", "setup=paper")
+    with pytest.raises(CheckpointError, match=r"setup=paper, but this run has setup=authors_fixed.*with setup=paper"):
+        check_compatible(_ckpt_for(paper), make_cfg("agent=sac"))
+    old = _ckpt_for(paper)
+    del old["cfg"]["setup"]  # written before the setup group existed: the paper setup
+    check_compatible(old, paper)
+
+
 # ----------------------------------------------------------------------------------------------- validation
 @pytest.mark.parametrize(("override", "names"), [
     ("env.max_steps=-1", ("env.max_steps", "-1")),
