@@ -137,7 +137,9 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
         collector = make_collector(OmegaConf.merge(cfg, {"collector": {"init_random_frames": init_random}}),
                                    collect_policy, total_frames=total - frames, seed=seed + frames, knobs=knobs)
         if cfg.progress:
-            tqdm.write(f"[nav.train] {cfg.agent.name} on {cfg.scenario.name}, seed {seed}: {total} frames into {run_dir}")
+            setup = OmegaConf.select(cfg, "setup.name", default="paper")
+            tqdm.write(f"[nav.train] {cfg.agent.name} on {cfg.scenario.name} (setup={setup}), seed {seed}: {total} frames "
+                       f"into {run_dir}")
         pbar = tqdm(total=total, initial=frames, disable=not cfg.progress, unit="frame", dynamic_ncols=True,
                     desc=f"{cfg.agent.name}/{cfg.scenario.name}")
         it = iterate(collector)  # a dead worker raises WorkerError within ~1 s (nav.collectors.guard)

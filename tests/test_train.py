@@ -207,11 +207,13 @@ def test_bad_value_is_named(tmp_path, override, names):
     assert not (tmp_path / "run").exists()  # Hydra made the run dir; the refused run removed it
 
 
-def test_setup_authors_trains_and_evaluates_both_actors_and_the_best_snapshot(tmp_path):
+def test_setup_authors_trains_and_evaluates_both_actors_and_the_best_snapshot(tmp_path, capsys):
     """setup=authors end to end on a tiny budget: the clip action map's box, the target actor as Table I's number,
-    the online actor and the best periodic snapshot beside it, each with its own eval dir and summary key."""
-    summary = train(make_cfg("setup=authors", "agent=pdsrl_p", "collector.total_frames=400", "eval.every_frames=100"),
-                    tmp_path)
+    the online actor and the best periodic snapshot beside it, each with its own eval dir and summary key; the
+    first line names the setup."""
+    summary = train(make_cfg("setup=authors", "agent=pdsrl_p", "collector.total_frames=400", "eval.every_frames=100",
+                             "progress=true"), tmp_path)
+    assert "[nav.train] pdsrl_p on s1 (setup=authors), seed 0: 400 frames" in capsys.readouterr().out
     assert summary["eval_actor"] == "target"
     assert {"final_eval", "final_eval_online", "final_eval_best", "final_eval_sample"} <= set(summary)
     meta = {d: json.loads((tmp_path / d / "summary.json").read_text()) for d in ("eval_final", "eval_final_online",
