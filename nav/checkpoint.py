@@ -141,8 +141,10 @@ def check_compatible(ckpt: dict, cfg: DictConfig) -> None:
                 f"but this run has {key}={value!r}; resume with the same agent and scenario"
             )
     saved = ckpt.get("cfg") or {}
-    if saved:  # a setup sets many keys at once: name it, not the first key it changed (a run before setups: paper)
-        then, now = (str((c.get("setup") or {}).get("name") or "paper") for c in (saved, cfg))
+    if saved:  # a setup sets many keys at once: name it, not the first key it changed
+        from nav.envs.knobs import setup_name
+
+        then, now = setup_name(saved), setup_name(cfg)
         if then != now:
             raise CheckpointError(
                 f"checkpoint {ckpt.get('path')} was trained with setup={then}, but this run has setup={now} (the "

@@ -42,6 +42,7 @@ from nav.checkpoint import (
     set_rng_state,
 )
 from nav.cli import pop_debug_flag, user_errors
+from nav.envs.knobs import setup_name
 from nav.logging import EVAL_COLUMNS, EpisodeStats, MetricsCSV, eval_row, make_logger
 from nav.replay import NStepWriter, load_replay_state, make_replay_buffer, replay_state
 from nav.resources import config_dir
@@ -137,9 +138,8 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt, device, seed: int, scenario, to
         collector = make_collector(OmegaConf.merge(cfg, {"collector": {"init_random_frames": init_random}}),
                                    collect_policy, total_frames=total - frames, seed=seed + frames, knobs=knobs)
         if cfg.progress:
-            setup = OmegaConf.select(cfg, "setup.name", default="paper")
-            tqdm.write(f"[nav.train] {cfg.agent.name} on {cfg.scenario.name} (setup={setup}), seed {seed}: {total} frames "
-                       f"into {run_dir}")
+            tqdm.write(f"[nav.train] {cfg.agent.name} on {cfg.scenario.name} (setup={setup_name(cfg)}), seed {seed}: "
+                       f"{total} frames into {run_dir}")
         pbar = tqdm(total=total, initial=frames, disable=not cfg.progress, unit="frame", dynamic_ncols=True,
                     desc=f"{cfg.agent.name}/{cfg.scenario.name}")
         it = iterate(collector)  # a dead worker raises WorkerError within ~1 s (nav.collectors.guard)
@@ -363,7 +363,7 @@ def final_evaluations(cfg: DictConfig, run_dir: Path, scenario, seed: int, knobs
     trials = int(cfg.eval.final_trials_per_target)
     meta = {"agent": cfg.agent.name, "scenario": str(cfg.scenario.name), "seed": seed,
             "checkpoint": str(run_dir / "checkpoints" / "final.pt"), "train_scenario": str(cfg.scenario.name),
-            "setup": str(OmegaConf.select(cfg, "setup.name", default="paper"))}
+            "setup": setup_name(cfg)}
 
     def run(policy, out: str, record: bool = False, **extra) -> dict:
         t0 = time.perf_counter()

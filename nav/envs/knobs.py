@@ -22,6 +22,12 @@ KNOBS = ("max_steps", "goal_radius", "collision_range", "v_range", "w_range", "r
          "body_collision", "goal_rejection")
 
 
+def setup_name(cfg: Mapping[str, Any]) -> str:
+    """The ``setup`` a training config (a DictConfig or its dict) ran under: ``setup.name``, ``paper`` for a config
+    written before the setup group existed."""
+    return str((cfg.get("setup") or {}).get("name") or "paper")
+
+
 def env_knobs(cfg) -> dict:
     """``cfg.env`` of a training config (a Hydra ``DictConfig`` or the plain dict a checkpoint stores)
     -> keyword arguments of ``nav.envs.make_env``. ``w_max`` (the config's spelling) becomes

@@ -20,7 +20,7 @@ import json
 import pathlib
 
 from nav.cli import pop_debug_flag, user_errors
-from nav.envs.knobs import train_env_knobs
+from nav.envs.knobs import setup_name, train_env_knobs
 from nav.evaluation.protocol import BBASpec, evaluate_policy, jsonable
 from nav.resources import config_dir
 
@@ -53,7 +53,7 @@ def load_eval_policy(checkpoint, device="cpu"):
         "run_dir": str(run_dir),
         "train_scenario": str((cfg_d.get("scenario") or {}).get("name")),
         "seed": cfg_d.get("seed"),
-        "setup": str((cfg_d.get("setup") or {}).get("name") or "paper"),  # the report groups by it
+        "setup": setup_name(cfg_d),  # the report groups by it
         "actor": str((cfg_d.get("eval") or {}).get("actor") or "online"),  # load_policy's "auto": the run's own
     }
     return policy, cfg_d, meta
@@ -96,7 +96,7 @@ def load_exported_policy(export_dir: pathlib.Path):
     agent = cfg_d.get("agent", {}) or {}
     meta = {"agent": agent.get("name") or info.get("agent") or "policy",
             "approach": agent.get("name") or info.get("agent") or "policy", "algo": agent.get("algo"),
-            "setup": str((cfg_d.get("setup") or {}).get("name") or "paper"), "actor": info.get("actor", "online"),
+            "setup": setup_name(cfg_d), "actor": info.get("actor", "online"),
             "checkpoint": str(export_dir / "actor.ts"), "run_dir": str(run_dir),
             "train_scenario": str((cfg_d.get("scenario") or {}).get("name") or info.get("train_scenario")),
             "seed": cfg_d.get("seed")}
