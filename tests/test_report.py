@@ -3,6 +3,7 @@ real BBA evaluation): table cells, CIs, paired comparisons, Table II and non-emp
 
 import json
 import pathlib
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -462,6 +463,39 @@ def test_a_second_setup_stays_out_of_the_main_tables_and_sits_beside_them_in_set
     # the authors' tree on its own: its own Table I, the target actor's numbers
     make_report([root / "authors"], tmp_path / "authors_alone")
     assert "87.5" in (tmp_path / "authors_alone" / "table1.md").read_text()
+
+
+def test_setups_figure_puts_each_cell_trained_under_two_setups_on_the_updates_axis(tmp_path):
+    """fig_setups_periodic.png: a cell trained under `paper` (one update per frame after 1 000 random frames) and
+    `authors` (one update per 2 frames) is drawn against updates read from each run's metrics.csv, with its final
+    evaluation at the last update; a cell trained under one setup only is not drawn."""
+    from nav.reporting.figures import setups_curves
+    from nav.reporting.tables import find_evaluations, find_training_runs
+
+    root = tmp_path / "results"
+
+    def run(tree, approach, seed, rows, outcomes, setup=None):
+        r = fake_run(tree, approach, "s1", seed, [[{**_row(f, f / 100, f, s), "updates": u} for f, u, s in rows]], outcomes)
+        if setup:
+            (r / ".hydra" / "config.yaml").write_text(f"setup:\n  name: {setup}\nagent:\n  name: {approach}\n"
+                                                      f"scenario:\n  name: s1\nseed: {seed}\n")
+        return r
+
+    run(root, "sac", 0, [(2000, 1000, 0), (4000, 3000, 25)], [1, 2, 2, 2])          # paper: 25 %
+    run(root / "authors", "sac", 0, [(2000, 1000, 50), (4000, 2000, 100)], [1, 1, 1, 1], setup="authors")
+    run(root, "ddpg", 0, [(2000, 1000, 0)], [1, 1, 1, 1])                           # one setup only
+    evals = find_evaluations([root])
+    cells = setups_curves(find_training_runs([root], evals), evals)
+    assert list(cells) == [("s1", "sac")]
+    (pa, p_seed, p_upd, p_succ, p_fin), (au, _, a_upd, a_succ, a_fin) = cells[("s1", "sac")]
+    assert (pa, au, p_seed) == ("paper", "authors", 0)
+    assert list(p_upd) == [1000, 3000] and list(a_upd) == [1000, 2000]  # the same frames, half the updates
+    assert list(a_succ) == [50, 100] and p_fin == (3000, 25.0) and a_fin == (2000, 100.0)
+    written = make_report([root], tmp_path / "report")
+    png = written["fig_setups"].read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+    shutil.rmtree(root / "authors")
+    assert "fig_setups" not in make_report([root], tmp_path / "report_one_setup")
 
 
 def test_docs_results_md_is_what_nav_report_writes_from_the_committed_report():

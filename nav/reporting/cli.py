@@ -9,7 +9,7 @@ import os
 import pathlib
 
 from nav.cli import user_errors
-from nav.reporting.figures import fig_periodic, fig_training_reward, fig_trajectories
+from nav.reporting.figures import fig_periodic, fig_setups, fig_training_reward, fig_trajectories
 from nav.reporting.tables import (
     LABELS,
     MAIN_SETUP,
@@ -102,6 +102,8 @@ def make_report(dirs, out=None) -> dict:
         rows.to_csv(out / "setups.csv", index=False)
         write_setups_md(out / "setups.md", rows, setup)
         written["setups_md"] = out / "setups.md"
+        if fig_setups(runs_all, everything, out / "fig_setups_periodic.png"):
+            written["fig_setups"] = out / "fig_setups_periodic.png"
     return written
 
 

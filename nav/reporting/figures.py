@@ -17,12 +17,14 @@ from nav.reporting.tables import (
     APPROACHES,
     EXTRA,
     LABELS,
+    MAIN_SETUP,
     TABLE1_SCENARIOS,
     _approach_order,
     _dedup_runs,
     _is_table1,
     _periodic_of,
     _scenario_order,
+    periodic_evaluations,
 )
 
 
@@ -132,6 +134,86 @@ def fig_periodic(runs, evals, path) -> bool:
     fig.suptitle("Periodic evaluations (lines, 20 trials each) and the final evaluation (stars, 100 trials)",
                  fontsize=9)
     fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
+
+
+def setups_curves(runs, evals) -> dict:
+    """{(scenario, approach): [(setup, seed, updates, success, final)]} for every cell trained under more than one
+    setup (configs/setup/): each run's periodic evaluations against the learner updates made by then, and its
+    final evaluation (its setup's Table I cell, 100 trials; None without one).
+
+    Updates, not frames: the setups differ in frames per update (`setup=authors`: ``utd_ratio`` 0.5, so 2 frames),
+    and the paper's budget is a number of updates. They are read from the run's metrics.csv (``frames``,
+    ``updates``) at each evaluation's frame count; a run without an ``updates`` column is left out."""
+    import pandas as pd
+
+    final: dict[tuple, dict] = {}
+    for s in evals:
+        if s["view"] == "main" and s["action"] != "sample" and s["setup"] is not None and _is_table1(s):
+            key = (s["approach"], s["scenario"], s["seed"], s["setup"])
+            if key not in final or s["trials"] > final[key]["trials"]:
+                final[key] = s
+    cells: dict[tuple, list] = {}
+    for r in runs:
+        try:
+            m = pd.read_csv(r["metrics_path"])
+        except Exception as e:
+            print(f"[nav.report] cannot read {r['metrics_path']}: {e}", file=sys.stderr)
+            continue
+        if not {"frames", "updates"} <= set(m):
+            continue
+        ev = periodic_evaluations(r["metrics_path"], m).dropna()
+        m = m[["frames", "updates"]].apply(pd.to_numeric, errors="coerce").dropna().sort_values("frames")
+        if ev.empty or m.empty:
+            continue
+        updates = np.interp(ev["eval_frames"].to_numpy(float), m["frames"].to_numpy(float), m["updates"].to_numpy(float))
+        fin = final.get((r["approach"], r["scenario"], r["seed"], r["setup"]))
+        cells.setdefault((r["scenario"], r["approach"]), []).append(
+            (r["setup"], r["seed"], updates, ev["eval_success"].to_numpy(float),
+             None if fin is None else (float(m["updates"].iloc[-1]), float(fin["success"]))))
+    return {k: sorted(v, key=lambda c: (c[0] != MAIN_SETUP, c[0], c[1])) for k, v in cells.items()
+            if len({c[0] for c in v}) > 1}
+
+
+def fig_setups(runs, evals, path) -> bool:
+    """The setups side by side over training: one panel per cell trained under more than one setup, a line per
+    run coloured by its setup, its final evaluation as a star at its last update (``setups_curves``)."""
+    cells = setups_curves(runs, evals)
+    if not cells:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = sorted(cells, key=lambda k: (_scenario_order(k[0]), _approach_order(k[1])))
+    setups = sorted({c[0] for v in cells.values() for c in v}, key=lambda x: (x != MAIN_SETUP, x))
+    color = {s: f"C{i % 10}" for i, s in enumerate(setups)}
+    ncol = min(len(keys), 4)
+    nrow = math.ceil(len(keys) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(max(6.0, 3.0 * ncol), 2.5 * nrow + 0.5), squeeze=False, sharey=True)
+    for ax in axes.flat[len(keys):]:
+        ax.axis("off")
+    for ax, key in zip(axes.flat, keys, strict=False):
+        for setup, _seed, upd, succ, fin in cells[key]:
+            ax.plot(upd / 1000, succ, color=color[setup], lw=0.9, alpha=0.8)
+            if fin is not None:
+                ax.plot([fin[0] / 1000], [fin[1]], marker="*", ms=8, color=color[setup], mec="k", mew=0.5, ls="none")
+        n = {s: sum(c[0] == s for c in cells[key]) for s in setups}
+        ax.set_title(f"{key[0].upper()} {LABELS.get(key[1], key[1])}: "
+                     + ", ".join(f"{s} {n[s]}" for s in setups if n[s]), fontsize=8)
+        ax.set_ylim(-5, 105)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+        ax.set_xlabel("learner updates (k)", fontsize=7)
+        ax.set_ylabel("success %", fontsize=7)
+    handles = [plt.Line2D([], [], color=color[s], label=f"setup={s}") for s in setups]
+    fig.legend(handles=handles, loc="lower center", ncol=len(setups), fontsize=8, frameon=False)
+    fig.suptitle("The setups over training: periodic evaluations (lines, one per seed, 20 trials each) and the final "
+                 "evaluation (stars, 100 trials)", fontsize=9)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return True
