@@ -21,6 +21,8 @@ The full setup is ``setup=authors`` (configs/setup/authors.yaml; its S1 runs are
 - fixed: not one factor but the authors' two bugs fixed together, every other difference kept: d5 and the paper's
   goal rejection (training goals 0.3 m clear of walls and outside the goal radius of the start). Run it for all
   eight approaches: it is the bug-free candidate for the default.
+- fixed_a: ``fixed`` with a's keys too, the paper's radii and body collisions, evaluated with them: whether the
+  bug-free setup learns the task the paper describes, not only the one its code ran.
 
 i (the target actor against the online one) is the second final evaluation every ``setup=authors`` run makes.
 
@@ -70,6 +72,8 @@ FACTORS: dict[str, tuple[str, tuple[str, ...]]] = {
 }
 FACTORS["fixed"] = ("both bugs fixed: gamma^5 bootstrap (d5), goals rejected near walls / start (half of b)",
                     (*FACTORS["d5"][1], "env.goal_rejection=true"))
+FACTORS["fixed_a"] = ("both bugs fixed, with the paper's radii 0.25 / 0.12 and body collisions (fixed + a)",
+                      (*FACTORS["fixed"][1], *FACTORS["a"][1]))
 #: factor -> algorithms whose setup=authors value equals the paper value already (the cell would repeat the full row)
 NO_OP: dict[str, frozenset[str]] = {"d5": frozenset({"sac", "pddrl"}), "d": frozenset({"pddrl"})}
 #: factor -> (the factor whose cell it equals, for these algorithms): PDSRL's paper returns are 5-step with gamma^5
@@ -77,8 +81,10 @@ SAME_AS: dict[str, tuple[str, frozenset[str]]] = {"d": ("d5", frozenset({"pdsrl"
 #: factor -> the heading of its S1 row of all eight approaches (``fixed_row``) in table.md
 EIGHT_ROWS = {"d5": "setup=authors with the gamma bug fixed (agent.bootstrap=gamma_n)",
               "fixed": "setup=authors_fixed (both bugs fixed: setup=authors agent.bootstrap=gamma_n "
-                       "env.goal_rejection=true)"}
-DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "e", "fixed")  # expected to matter most first
+                       "env.goal_rejection=true)",
+              "fixed_a": "the paper's radii 0.25 / 0.12 and body collisions with both bugs fixed (setup=authors_fixed "
+                         "env.goal_radius=0.25 env.collision_range=0.12 env.body_collision=true)"}
+DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "e", "fixed", "fixed_a")  # expected to matter most first
 PAPER_N_STEPS = {"ddpg": 1, "sac": 1, "pddrl": 5, "pdsrl": 5}
 FULL = "full"  # the row of the full setup=authors runs
 STUDY_RESULTS = "experiments/results/setup_study/runs"  # the exported cells, one folder per factor
@@ -347,7 +353,8 @@ def _plot(rows: list[dict], path: Path) -> None:
             x = i + (j - (len(APPROACHES) - 1) / 2) * width
             ax.bar(x, c["mean"], width, color=f"C{j}", label=approach if i == 0 else None, alpha=0.8)
             ax.scatter([x] * len(c["per_seed"]), c["per_seed"], color="k", s=8, zorder=3)
-    ax.set_xticks(range(len(factors)), [{FULL: "full", "fixed": "both bugs fixed"}.get(f, f"{f} back") for f in factors])
+    names = {FULL: "full", "fixed": "both bugs fixed", "fixed_a": "fixed, paper radii"}
+    ax.set_xticks(range(len(factors)), [names.get(f, f"{f} back") for f in factors])
     ax.set_ylabel("final success % (S1)")
     ax.set_ylim(0, 105)
     ax.set_title("setup=authors, one factor switched back to the paper setup")

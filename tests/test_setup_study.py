@@ -130,6 +130,8 @@ def test_the_fixed_row_takes_d5_cells_where_d5_changes_the_approach_and_full_run
 
 def test_the_both_bugs_fixed_row_runs_every_approach_and_reads_only_its_own_cells(tmp_path):
     assert st.overrides("fixed", "sac") == ["setup=authors", "agent.bootstrap=gamma_n", "env.goal_rejection=true"]
+    assert st.overrides("fixed_a", "sac") == [*st.overrides("fixed", "sac"), "env.goal_radius=0.25",
+                                              "env.collision_range=0.12", "env.body_collision=true"]
     assert not any(st.is_no_op("fixed", a) for a in st.TABLE_ORDER)  # goal rejection changes every approach
     full, study = tmp_path / "authors", tmp_path / "study"
     fake_run(full, "sac", 0, 100.0)  # a full-setup run is no stand-in here: the goals differ
