@@ -1,5 +1,6 @@
-"""The report's figures (paper Fig. 4 and Fig. 5/6, and the periodic-evaluation panel), drawn from what
-``nav.report`` discovered: its training-run and evaluation dicts (see ``nav.report``'s docstring for the layout).
+"""The report's figures (paper Fig. 4 and Fig. 5/6, the periodic-evaluation panel and the setups side by side over
+training), drawn from what ``nav.report`` discovered: its training-run and evaluation dicts (see ``nav.report``'s
+docstring for the layout).
 
 Kept apart from ``nav.report`` so the tables read without the plotting code; matplotlib is imported only when a
 figure is drawn (a report without figures needs no display backend).
