@@ -25,6 +25,7 @@ from nav.reporting.tables import (
     _is_table1,
     _periodic_of,
     _scenario_order,
+    one_per_seed,
     periodic_evaluations,
 )
 
@@ -150,12 +151,10 @@ def setups_curves(runs, evals) -> dict:
     ``updates``) at each evaluation's frame count; a run without an ``updates`` column is left out."""
     import pandas as pd
 
-    final: dict[tuple, dict] = {}
-    for s in evals:
-        if s["view"] == "main" and s["action"] != "sample" and s["setup"] is not None and _is_table1(s):
-            key = (s["approach"], s["scenario"], s["seed"], s["setup"])
-            if key not in final or s["trials"] > final[key]["trials"]:
-                final[key] = s
+    table1 = [s for s in evals if s["view"] == "main" and s["action"] != "sample" and s["setup"] is not None
+              and _is_table1(s)]
+    final = {(s["approach"], s["scenario"], s["seed"], setup): s  # one_per_seed's key has no setup: one at a time
+             for setup in {s["setup"] for s in table1} for s in one_per_seed([s for s in table1 if s["setup"] == setup])}
     cells: dict[tuple, list] = {}
     for r in runs:
         try:

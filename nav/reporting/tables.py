@@ -59,6 +59,8 @@ import sys
 
 import numpy as np
 
+from nav.envs.knobs import setup_name
+
 APPROACHES = ("bba", "ddpg", "sac", "ddpg_p", "sac_p", "pddrl", "pdsrl", "pddrl_p", "pdsrl_p")
 LABELS = dict(zip(APPROACHES, ("BBA", "DDPG", "SAC", "DDPG-P", "SAC-P", "PDDRL", "PDSRL", "PDDRL-P", "PDSRL-P"), strict=True))
 TABLE1_SCENARIOS = ("s1", "s2", "s3", "s4")
@@ -118,7 +120,7 @@ def run_setup(path: str) -> str:
                 except (OSError, yaml.YAMLError) as e:
                     print(f"[nav.report] unreadable {c} ({e}): counted as setup {MAIN_SETUP}", file=sys.stderr)
                     return MAIN_SETUP
-                return str((cfg.get("setup") or {}).get("name") or MAIN_SETUP)
+                return setup_name(cfg)
     return MAIN_SETUP
 
 
@@ -232,7 +234,7 @@ def find_training_runs(dirs, evaluations=()) -> list[dict]:
                     "scenario": scenario_key(scen.get("name") if isinstance(scen, dict) else scen),
                     "seed": int(cfg.get("seed") or 0),
                     "metrics_path": m,
-                    "setup": str((cfg.get("setup") or {}).get("name") or MAIN_SETUP),
+                    "setup": setup_name(cfg),
                 }
             except Exception as e:  # a foreign or broken config: skip it, say so
                 print(f"[nav.report] skipping {m}: {e}", file=sys.stderr)
