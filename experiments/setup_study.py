@@ -131,7 +131,7 @@ def run(args) -> int:
             argv = ["--approaches", *approaches, "--scenarios", "s1", "--seeds", *map(str, args.seeds),
                     "--out", str(Path(args.out) / factor), "--results", str(Path(args.results) / factor),
                     "--jobs", str(args.jobs), "--threads", str(args.threads), "--no-eval",
-                    *(a for o in ovs for a in ("--train-arg", o))]
+                    *(a for o in (*ovs, *args.train_arg) for a in ("--train-arg", o))]
             if deadline is not None:
                 left_h = (deadline - time.time()) / 3600
                 if left_h <= 0:
@@ -380,6 +380,8 @@ def main(argv=None) -> int:
     r.add_argument("--budget-hours", type=float, default=None)
     r.add_argument("--grace-minutes", type=float, default=12.0)
     r.add_argument("--stash", default=None, help="as nav.paper --stash, one folder per factor below it")
+    r.add_argument("--train-arg", action="append", default=[],
+                   help="an extra Hydra override for every run, after the cell's own (e.g. optim.precision=fp32)")
     r.add_argument("--dry-run", action="store_true")
     t = sub.add_parser("table", help="the factor table from the exported runs")
     t.add_argument("--full", default="results/authors", help="the full setup=authors results")

@@ -145,3 +145,15 @@ def test_the_both_bugs_fixed_row_runs_every_approach_and_reads_only_its_own_cell
     md = (out / "table.md").read_text()
     both = md.split("## S1 under setup=authors_fixed")[1]
     assert "| final success %, per seed | 40 | not run |" in both
+
+
+def test_run_passes_extra_train_args_after_each_cells_own(monkeypatch, tmp_path):
+    import nav.sweep.paper as paper
+
+    seen = []
+    monkeypatch.setattr(paper, "main", lambda argv: seen.append(argv) or 0)
+    assert st.main(["run", "--factors", "fixed_a", "--approaches", "sac", "--seeds", "0", "--out", str(tmp_path),
+                    "--results", str(tmp_path / "r"), "--train-arg", "optim.precision=fp32"]) == 0
+    (argv,) = seen
+    args = [argv[k + 1] for k, a in enumerate(argv) if a == "--train-arg"]
+    assert args == [*st.overrides("fixed_a", "sac"), "optim.precision=fp32"]
