@@ -19,8 +19,12 @@ agent:
   - 256
   gamma: 0.99
   n_steps: 5
+  bootstrap: gamma_n
   tau: 0.001
   final_layer_init: 0.003
+  actor_init: default
+  target_actor: false
+  next_action: online
   num_qvalue_nets: 2
   vmap_critics: true
   batched_critics: true
@@ -39,7 +43,7 @@ agent:
   fixed_alpha: false
   min_alpha: null
   max_alpha: null
-  target_entropy: -2.0
+  target_entropy: null
   eval_action: median
 collector:
   total_frames: ${scenario.total_frames}
@@ -48,6 +52,7 @@ collector:
   envs_per_worker: 1
   init_random_frames: 1000
   learner_threads: 1
+  start_method: forkserver
 optim:
   lr: 0.0005
   lr_actor: ${optim.lr}
@@ -61,7 +66,7 @@ optim:
   foreach: true
   fused: auto
   max_nonfinite_updates: 0
-  precision: auto
+  precision: fp32
   compile: auto
   cudagraphs: false
 logger:
@@ -70,7 +75,14 @@ env:
   max_steps: 500
   goal_radius: 0.25
   collision_range: 0.12
+  v_range:
+  - -0.12
+  - 0.15
   w_max: 1.0
+  action_map: affine
+  no_hit_range: 3.5
+  body_collision: true
+  goal_rejection: true
   range_noise_std: 0.01
   beam_dropout: 0.0
   action_delay: 0
@@ -79,16 +91,21 @@ env:
   after_goal: stay
 seed: 2
 device: auto
-resume: null
+resume: /work/sweep/runs/paper/train/pdsrl/s4/seed2
 eval:
   every_frames: 5000
   trials_per_target: 5
   final_trials_per_target: 25
   final_sampled: true
   background: true
+  actor: online
+  final_both_actors: false
+  final_best: false
   keep_policies: best
 checkpoint:
   every_frames: 5000
   save_replay: true
 log_every_frames: 1000
 progress: false
+setup:
+  name: paper

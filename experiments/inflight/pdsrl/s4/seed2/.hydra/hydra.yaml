@@ -1,6 +1,6 @@
 hydra:
   run:
-    dir: /work/nav_runs/table1/train/pdsrl/s4/seed2
+    dir: /work/sweep/runs/paper/train/pdsrl/s4/seed2
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${agent.name}_${hydra:runtime.choices.scenario}_s${seed}
@@ -110,7 +110,7 @@ hydra:
   output_subdir: .hydra
   overrides:
     hydra:
-    - hydra.run.dir=/work/nav_runs/table1/train/pdsrl/s4/seed2
+    - hydra.run.dir=/work/sweep/runs/paper/train/pdsrl/s4/seed2
     - hydra.mode=RUN
     task:
     - agent=pdsrl
@@ -118,10 +118,13 @@ hydra:
     - seed=2
     - collector.learner_threads=1
     - progress=false
+    - setup=paper
+    - resume=/work/sweep/runs/paper/train/pdsrl/s4/seed2
+    - optim.precision=fp32
   job:
     name: train
     chdir: false
-    override_dirname: agent=pdsrl,collector.learner_threads=1,progress=false,scenario=s4,seed=2
+    override_dirname: agent=pdsrl,collector.learner_threads=1,optim.precision=fp32,progress=false,resume=/work/sweep/runs/paper/train/pdsrl/s4/seed2,scenario=s4,seed=2,setup=paper
     id: ???
     num: ???
     config_name: train
@@ -135,19 +138,20 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/snap/main_s2
+    cwd: /work/main
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/snap/main_s2/configs
+    - path: /work/main/configs
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/nav_runs/table1/train/pdsrl/s4/seed2
+    output_dir: /work/sweep/runs/paper/train/pdsrl/s4/seed2
     choices:
+      setup: paper
       env: paper
       logger: csv
       optim: default

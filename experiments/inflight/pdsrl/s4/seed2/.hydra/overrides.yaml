@@ -3,3 +3,6 @@
 - seed=2
 - collector.learner_threads=1
 - progress=false
+- setup=paper
+- resume=/work/sweep/runs/paper/train/pdsrl/s4/seed2
+- optim.precision=fp32
