@@ -4,6 +4,9 @@
     python -m experiments.setup_study run --dry-run                                     # the plan
     python -m experiments.setup_study table                                             # the factor table (+ PNG)
 
+``run --train-arg KEY=VALUE`` (repeatable) adds a Hydra override to every run after the cell's own, e.g.
+``optim.precision=fp32`` on a CPU where ``auto`` would pick bf16 and the runs beside it are fp32.
+
 The full setup is ``setup=authors`` (configs/setup/authors.yaml; its S1 runs are those of
 ``nav.paper --train-arg setup=authors --results results/authors``). Each factor group switches its keys back to the
 ``paper`` setup's values and nothing else, for DDPG, SAC and PDSRL-P on S1, seeds 0-2:
