@@ -1,8 +1,0 @@
-- agent=pdsrl
-- scenario=s4
-- seed=2
-- collector.learner_threads=1
-- progress=false
-- setup=paper
-- resume=/work/sweep/runs/paper/train/pdsrl/s4/seed2
-- optim.precision=fp32
