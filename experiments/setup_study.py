@@ -14,6 +14,7 @@ The full setup is ``setup=authors`` (configs/setup/authors.yaml; its S1 runs are
 - a: goal / collision radii 0.25 / 0.12 and body collisions (authors: 0.35 / 0.18, lidar only);
 - b: after a goal, a new goal from where the robot stands, and training goals kept clear of walls and the start
   (authors: back to the spawn pose; uniform goals, nothing rejected);
+- b1: b's first half alone: a new goal from where the robot stands, training goals still uniform;
 - c: the affine action map onto the paper's ranges (authors: tanh output in m/s and rad/s, clipped);
 - d: the paper's returns (1-step DDPG / SAC, 5-step PDSRL) bootstrapped with gamma^k (authors: 5-step everywhere,
   gamma in DDPG and DSAC);
@@ -66,6 +67,7 @@ FACTORS: dict[str, tuple[str, tuple[str, ...]]] = {
           ("env.goal_radius=0.25", "env.collision_range=0.12", "env.body_collision=true")),
     "b": ("goal: stay and new goal; goals rejected near walls / start",
           ("env.after_goal=stay", "env.goal_rejection=true")),
+    "b1": ("goal: stay and new goal (half of b; goals still uniform)", ("env.after_goal=stay",)),
     "c": ("affine action map (paper ranges)",
           ("env.action_map=affine", "env.v_range=[-0.12,0.15]", "env.w_max=1.0")),
     "d": ("paper returns: n-step as configured, gamma^k", ("agent.n_steps={n_steps}", "agent.bootstrap=gamma_n")),
@@ -87,7 +89,7 @@ EIGHT_ROWS = {"d5": "setup=authors with the gamma bug fixed (agent.bootstrap=gam
                        "env.goal_rejection=true)",
               "fixed_a": "the paper's radii 0.25 / 0.12 and body collisions with both bugs fixed (setup=authors_fixed "
                          "env.goal_radius=0.25 env.collision_range=0.12 env.body_collision=true)"}
-DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "e", "fixed", "fixed_a")  # expected to matter most first
+DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "b1", "e", "fixed", "fixed_a")  # expected to matter most first
 PAPER_N_STEPS = {"ddpg": 1, "sac": 1, "pddrl": 5, "pdsrl": 5}
 FULL = "full"  # the row of the full setup=authors runs
 STUDY_RESULTS = "experiments/results/setup_study/runs"  # the exported cells, one folder per factor

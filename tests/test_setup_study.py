@@ -27,6 +27,11 @@ def test_each_factor_switches_back_only_its_keys():
     assert set(st.DEFAULT_ORDER) == set(st.FACTORS)
 
 
+def test_b1_is_the_first_half_of_b_alone():
+    assert st.overrides("b1", "pdsrl_p") == ["setup=authors", "env.after_goal=stay"]
+    assert set(st.FACTORS["b1"][1]) < set(st.FACTORS["b"][1])
+
+
 def fake_run(root, approach, seed, success, online=None, trials=100):
     d = root / "train" / approach / "s1" / f"seed{seed}"
     (d / "eval_final").mkdir(parents=True)
