@@ -27,6 +27,8 @@ The full setup is ``setup=authors`` (configs/setup/authors.yaml; its S1 runs are
   eight approaches: it is the bug-free candidate for the default.
 - fixed_a: ``fixed`` with a's keys too, the paper's radii and body collisions, evaluated with them: whether the
   bug-free setup learns the task the paper describes, not only the one its code ran.
+- fixed_b: ``fixed`` with the paper's episode rules (b: after a goal, a new goal from where the robot stands):
+  whether the stay after a goal fails without the gamma bug too.
 
 i (the target actor against the online one) is the second final evaluation every ``setup=authors`` run makes.
 
@@ -79,6 +81,8 @@ FACTORS["fixed"] = ("both bugs fixed: gamma^5 bootstrap (d5), goals rejected nea
                     (*FACTORS["d5"][1], "env.goal_rejection=true"))
 FACTORS["fixed_a"] = ("both bugs fixed, with the paper's radii 0.25 / 0.12 and body collisions (fixed + a)",
                       (*FACTORS["fixed"][1], *FACTORS["a"][1]))
+FACTORS["fixed_b"] = ("both bugs fixed, with the paper's episode rules: stay and new goal after a goal (fixed + b)",
+                      (*FACTORS["fixed"][1], "env.after_goal=stay"))
 #: factor -> algorithms whose setup=authors value equals the paper value already (the cell would repeat the full row)
 NO_OP: dict[str, frozenset[str]] = {"d5": frozenset({"sac", "pddrl"}), "d": frozenset({"pddrl"})}
 #: factor -> (the factor whose cell it equals, for these algorithms): PDSRL's paper returns are 5-step with gamma^5
@@ -89,7 +93,7 @@ EIGHT_ROWS = {"d5": "setup=authors with the gamma bug fixed (agent.bootstrap=gam
                        "env.goal_rejection=true)",
               "fixed_a": "the paper's radii 0.25 / 0.12 and body collisions with both bugs fixed (setup=authors_fixed "
                          "env.goal_radius=0.25 env.collision_range=0.12 env.body_collision=true)"}
-DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "b1", "e", "fixed", "fixed_a")  # expected to matter most first
+DEFAULT_ORDER = ("d5", "d", "c", "a", "h", "b", "b1", "e", "fixed", "fixed_a", "fixed_b")  # expected to matter most first
 PAPER_N_STEPS = {"ddpg": 1, "sac": 1, "pddrl": 5, "pdsrl": 5}
 FULL = "full"  # the row of the full setup=authors runs
 STUDY_RESULTS = "experiments/results/setup_study/runs"  # the exported cells, one folder per factor

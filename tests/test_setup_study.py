@@ -32,6 +32,11 @@ def test_b1_is_the_first_half_of_b_alone():
     assert set(st.FACTORS["b1"][1]) < set(st.FACTORS["b"][1])
 
 
+def test_fixed_b_is_b_with_the_gamma_bug_fixed():
+    assert set(st.FACTORS["fixed_b"][1]) == set(st.FACTORS["b"][1]) | set(st.FACTORS["d5"][1])
+    assert st.overrides("fixed_b", "pdsrl_p")[:2] == ["setup=authors", "agent.bootstrap=gamma_n"]
+
+
 def fake_run(root, approach, seed, success, online=None, trials=100):
     d = root / "train" / approach / "s1" / f"seed{seed}"
     (d / "eval_final").mkdir(parents=True)
