@@ -82,7 +82,7 @@ env:
   after_goal: stay
 seed: 2
 device: auto
-resume: null
+resume: /work/sweep/runs/paper/train/pddrl/s3/seed2
 eval:
   every_frames: 5000
   trials_per_target: 5

@@ -1,7 +1,0 @@
-- agent=pddrl
-- scenario=s3
-- seed=2
-- collector.learner_threads=1
-- progress=false
-- setup=paper
-- optim.precision=fp32
