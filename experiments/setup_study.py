@@ -82,7 +82,7 @@ FACTORS["fixed"] = ("both bugs fixed: gamma^5 bootstrap (d5), goals rejected nea
 FACTORS["fixed_a"] = ("both bugs fixed, with the paper's radii 0.25 / 0.12 and body collisions (fixed + a)",
                       (*FACTORS["fixed"][1], *FACTORS["a"][1]))
 FACTORS["fixed_b"] = ("both bugs fixed, with the paper's episode rules: stay and new goal after a goal (fixed + b)",
-                      (*FACTORS["fixed"][1], "env.after_goal=stay"))
+                      (*FACTORS["fixed"][1], *FACTORS["b1"][1]))
 #: factor -> algorithms whose setup=authors value equals the paper value already (the cell would repeat the full row)
 NO_OP: dict[str, frozenset[str]] = {"d5": frozenset({"sac", "pddrl"}), "d": frozenset({"pddrl"})}
 #: factor -> (the factor whose cell it equals, for these algorithms): PDSRL's paper returns are 5-step with gamma^5
