@@ -291,7 +291,7 @@ def test_periodic_table_sets_the_late_evaluations_beside_the_final_one(results):
     assert "| S1 | PDSRL-P | 3 | 91.7" in md and "| +3.3 |" in md
     # late - final per run: 0, +15, -5 (PDSRL-P), +50 (DDPG seed 1)
     assert ("Over the 4 of 4 runs where either is above 0: late − final +15.0 points on average (median +7.5), "
-            "17.5 in absolute value") in md and "1 of them differ by 25 points or more" in md
+            "17.5 in absolute value") in md and "the final one above the late ones in 1; 1 of them differ by 25 points or more" in md
     fig = written["fig_periodic"]
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig.stat().st_size > 5000
     runs = pd.read_csv(written["periodic_md"].parent / "periodic_runs.csv")
@@ -526,3 +526,18 @@ def test_two_runs_claiming_one_cell_are_named(tmp_path, capsys):
     (again / "summary.json").write_text(json.dumps(ev))
     find_evaluations([tmp_path / "authors"])
     assert "two runs" not in capsys.readouterr().err
+
+
+def test_periodic_summary_groups_the_long_scenarios_apart_from_s1(tmp_path):
+    """S1 trains 30 000 frames and S2-S4 200 000, so periodic.md summarises S2-S4 together besides each scenario."""
+    from nav.reporting.tables import write_periodic_md
+
+    per_run = pd.DataFrame({"scenario": ["s1", "s1", "s2", "s2", "s3", "s3"], "approach": ["pdsrl"] * 6,
+                            "seed": [0, 1] * 3, "final": [100.0, 0, 80, 40, 0, 50], "late": [50.0, 0, 60, 70, 0, 50]})
+    write_periodic_md(tmp_path / "p.md", pd.DataFrame(), per_run)
+    md = (tmp_path / "p.md").read_text()
+    # S2-S3: the runs at 80/60, 40/70, 50/50 (s3 seed 0 is 0 in both): -20, +30, 0
+    assert ("**S2-S3.** Over the 3 of 4 runs where either is above 0: late − final +3.3 points on average "
+            "(median +0.0), 16.7 in absolute value") in md
+    assert "**all scenarios.** Over the 4 of 6 runs" in md and "**S1.**" not in md  # one S1 run: no sentence
+    assert md.index("**all scenarios.**") < md.index("**S2-S3.**") < md.index("**S2.**")

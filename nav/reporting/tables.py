@@ -859,7 +859,8 @@ def periodic_summary(per_run) -> str:
     corr = act[["late", "final"]].corr().iloc[0, 1]
     return (f"Over the {len(act)} of {len(per_run)} runs where either is above 0: late − final {d.mean():+.1f} "
             f"points on average (median {d.median():+.1f}), {d.abs().mean():.1f} in absolute value, correlation "
-            f"{corr:.2f}; {int((d.abs() >= 25).sum())} of them differ by 25 points or more.")
+            f"{corr:.2f}; the final one above the late ones in {int((d < 0).sum())}; {int((d.abs() >= 25).sum())} "
+            "of them differ by 25 points or more.")
 
 
 def write_periodic_md(path, df, per_run=None) -> None:
@@ -885,9 +886,13 @@ def write_periodic_md(path, df, per_run=None) -> None:
     if df.empty:
         lines.append("| (no training run with periodic evaluations and a final evaluation found) | | | | | | | |")
     if per_run is not None:
-        for name, part in (("all scenarios", per_run),
-                           *((f"{sc.upper()}", per_run[per_run["scenario"] == sc]) for sc in
-                             sorted(set(per_run["scenario"]), key=_scenario_order))):
+        scenarios = sorted(set(per_run["scenario"]), key=_scenario_order)
+        long = [sc for sc in scenarios if sc != "s1"]  # S1 trains 30 000 frames, the others 200 000
+        groups = [("all scenarios", per_run)]
+        if "s1" in scenarios and len(long) > 1:
+            groups.append((f"{long[0].upper()}-{long[-1].upper()}", per_run[per_run["scenario"].isin(long)]))
+        groups += [(sc.upper(), per_run[per_run["scenario"] == sc]) for sc in scenarios]
+        for name, part in groups:
             line = periodic_summary(part)
             if line:
                 lines += ["", f"**{name}.** {line}"]
