@@ -356,3 +356,41 @@ def test_stash_packs_only_runs_far_enough_to_be_worth_resuming(tmp_path, monkeyp
     assert paper.update_stash(cells, out, stash, min_fraction=0.1) == (1, 7)
     assert packed == ["sac"] and not old_pack.exists()
     assert paper.update_stash(cells, out, stash, min_fraction=0.0) == (2, 14)
+
+
+def test_two_sweeps_at_one_deadline_pack_each_stopped_run_once(tmp_path):
+    """Two nav.paper invocations on one --out stop together and see the same stopped runs. A run whose lock another
+    invocation holds (it packs it now) is skipped, and a run whose pack is newer than its checkpoint is not packed
+    again; the real pack is whole (its small files and the checkpoint)."""
+    import os
+
+    import torch
+
+    from nav.checkpoint import FORMAT, atomic_save
+    from nav.run_control import RunLock
+    from nav.sweep.stash import PACKED, stash_dir
+
+    out, stash = tmp_path / "sweep", tmp_path / "inflight"
+    cells = [paper.Cell("sac", "s2", 2), paper.Cell("sac", "s3", 2)]
+    for c in cells:
+        run = c.run_dir(out)
+        (run / ".hydra").mkdir(parents=True)
+        (run / ".hydra" / "config.yaml").write_text("collector:\n  total_frames: 200000\n")
+        (run / "metrics.csv").write_text("frames,updates\n400,0\n40000,40000\n")
+        (run / "checkpoints").mkdir()
+        ckpt = {"format": FORMAT, "agent": "sac", "frames": 40000, "state": {"loss": {"w": torch.arange(4.0)}}}
+        atomic_save(ckpt, run / "checkpoints" / "last.pt")
+    held = RunLock(cells[0].run_dir(out))  # the other invocation is packing S2
+    try:
+        assert paper.update_stash(cells, out, stash, min_fraction=0.1)[0] == 1
+    finally:
+        held.release()
+    s2, s3 = (stash_dir(stash, c.run_dir(out), out) for c in cells)
+    assert not s2.exists() and (s3 / PACKED).is_file() and (s3 / "metrics.csv").is_file()
+    assert (s3 / ".hydra" / "config.yaml").is_file()
+    # the second invocation, after the first: S3's pack is current, S2 is free now and packed
+    assert paper.update_stash(cells, out, stash, min_fraction=0.1)[0] == 1 and (s2 / PACKED).is_file()
+    assert paper.update_stash(cells, out, stash, min_fraction=0.1)[0] == 0
+    last = cells[1].run_dir(out) / "checkpoints" / "last.pt"  # S3 trained on and stopped again: packed again
+    os.utime(last, (last.stat().st_atime, (s3 / PACKED).stat().st_mtime + 5))
+    assert paper.update_stash(cells, out, stash, min_fraction=0.1)[0] == 1

@@ -48,6 +48,7 @@ def test_stash_and_restore_give_back_the_same_checkpoint(tmp_path, full_replay):
     new = tmp_path / "machine2" / "run"
     assert restore_run(packed, new)
     assert (new / "metrics.csv").read_text() == (run / "metrics.csv").read_text()
+    assert not (new / PACKED).exists()  # the restored run gets its checkpoint, not a copy of the pack
     ck = load_checkpoint(new / "checkpoints" / "last.pt")
     assert ck["frames"] == 300 and all(torch.equal(ck["state"]["loss"][k], w[k]) for k in w)
     rb2 = make_replay_buffer(replay_cfg(size=1000, prioritized=True), batch_size=32)

@@ -456,8 +456,14 @@ def restore_stash(cells, out: Path, stash: Path) -> list[Cell]:
 def update_stash(cells, out: Path, stash: Path, min_fraction: float = 0.0) -> tuple[int, int]:
     """Pack every run that stopped with a checkpoint and has trained at least ``min_fraction`` of its frames (a run
     stopped earlier is cheaper to start again than a 10-30 MB pack in the repository's history is to keep); drop
-    the packs of runs that have finished since. Returns (runs packed, bytes)."""
-    from nav.sweep.stash import stash_dir, stash_run
+    the packs of runs that have finished since. Returns (runs packed, bytes).
+
+    Two invocations on the same ``--out`` reach their deadline together and see the same stopped runs: each run is
+    packed under its ``nav.train`` lock, so one invocation packs it and the other skips it (held, or its pack is
+    already newer than the checkpoint) instead of both writing the same pack at once."""
+    from nav.checkpoint import CheckpointError
+    from nav.run_control import RunLock
+    from nav.sweep.stash import pack_is_current, stash_dir, stash_run
 
     packed = size = 0
     for c in cells:
@@ -470,9 +476,17 @@ def update_stash(cells, out: Path, stash: Path, min_fraction: float = 0.0) -> tu
                 if parent == stash or not parent.is_relative_to(stash) or any(parent.iterdir()):
                     break
                 parent.rmdir()
-        elif state == "resume" and run_progress(run) >= min_fraction:
-            size += stash_run(run, dst)
-            packed += 1
+        elif state == "resume" and run_progress(run) >= min_fraction and not pack_is_current(run, dst):
+            try:
+                lock = RunLock(run)
+            except CheckpointError:
+                continue  # another invocation packs it (or trains it) right now
+            try:
+                if not (run / "summary.json").is_file() and not pack_is_current(run, dst):
+                    size += stash_run(run, dst)
+                    packed += 1
+            finally:
+                lock.release()
     return packed, size
 
 

@@ -37,8 +37,9 @@ from nav.checkpoint import atomic_save, load_checkpoint
 from nav.replay import pack_replay_state
 
 PACKED = "last.pt.xz"
-#: run-dir entries never packed: checkpoints (last.pt is packed separately), recordings, the lock, scratch
-SKIP = {"checkpoints", ".lock", "export.log"}
+#: run-dir entries never copied: checkpoints (last.pt is packed separately), the pack itself (a restored run is not
+#: given a copy), recordings, the lock, scratch
+SKIP = {"checkpoints", PACKED, ".lock", "export.log"}
 #: the packed replay's keys that stand for ``next.observation``: a row reference per row and the unreferenced rows
 REF, MISSING = "next.observation@ref", "next.observation@missing"
 
@@ -117,6 +118,13 @@ def stash_run(run: Path, dst: Path) -> int:
     new.rename(dst)
     shutil.rmtree(old, ignore_errors=True)
     return sum(p.stat().st_size for p in dst.rglob("*") if p.is_file())
+
+
+def pack_is_current(run: Path, dst: Path) -> bool:
+    """Whether ``dst`` holds a pack written after ``run``'s checkpoint, i.e. of that checkpoint (packing it again would
+    write the same bytes)."""
+    pack, last = dst / PACKED, run / "checkpoints" / "last.pt"
+    return pack.is_file() and last.is_file() and pack.stat().st_mtime >= last.stat().st_mtime
 
 
 def restore_run(src: Path, run: Path) -> bool:
