@@ -1,0 +1,7 @@
+- agent=sac
+- scenario=s2
+- seed=2
+- collector.learner_threads=1
+- progress=false
+- setup=paper
+- optim.precision=fp32

@@ -1,0 +1,7 @@
+- agent=sac
+- scenario=s3
+- seed=2
+- collector.learner_threads=1
+- progress=false
+- setup=paper
+- optim.precision=fp32
