@@ -476,7 +476,7 @@ def update_stash(cells, out: Path, stash: Path, min_fraction: float = 0.0) -> tu
                 if parent == stash or not parent.is_relative_to(stash) or any(parent.iterdir()):
                     break
                 parent.rmdir()
-        elif state == "resume" and run_progress(run) >= min_fraction and not pack_is_current(run, dst):
+        elif state == "resume" and run_progress(run) >= min_fraction:
             try:
                 lock = RunLock(run)
             except CheckpointError:
